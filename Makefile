@@ -1,0 +1,57 @@
+# The README's commands. Every target sets up what it needs on a fresh machine.
+SHELL := /bin/bash
+.DEFAULT_GOAL := help
+
+# uv drives everything; it is installed from PyPI when missing.
+UV := $(shell command -v uv 2>/dev/null || echo $(HOME)/.local/bin/uv)
+# LeRobot 0.6 needs Python 3.12: use the machine's (pyenv or PATH), never a download.
+PYTHON312 := $(shell (python3.12 -c 'import sys; print(sys.executable)' 2>/dev/null) || ls -d $(HOME)/.pyenv/versions/3.12*/bin/python3.12 2>/dev/null | tail -1)
+export UV_PYTHON := $(PYTHON312)
+export UV_PYTHON_DOWNLOADS := never
+export UV_LINK_MODE := copy
+export MPLBACKEND := Agg
+export PREFECT_SERVER_ANALYTICS_ENABLED := false
+export HF_HUB_OFFLINE := 1
+
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.synced
+PROFILE ?= quick
+
+.PHONY: help setup test test-fast lint format bench run serve down reproduce-table1 schemas clean
+
+help:  ## list the targets
+	@grep -E '^[a-z0-9-]+:.*##' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s $$'\t'
+
+$(UV):
+	python3 -m pip install --quiet --user uv || python3 -m pip install --quiet uv
+
+$(STAMP): pyproject.toml uv.lock | $(UV)
+	@test -n "$(PYTHON312)" || { echo "Python 3.12 not found (needed by lerobot 0.6)"; exit 1; }
+	$(UV) sync --frozen
+	@touch $(STAMP)
+
+setup: $(STAMP)  ## create .venv/ from uv.lock (idempotent)
+
+test: $(STAMP)  ## run the whole test suite
+	$(BIN)/pytest
+
+test-fast: $(STAMP)  ## run the tests not marked slow
+	$(BIN)/pytest -m "not slow"
+
+lint: $(STAMP)  ## ruff lint + format check
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+format: $(STAMP)  ## apply ruff's formatting and fixes
+	$(BIN)/ruff format .
+	$(BIN)/ruff check --fix .
+
+bench: $(STAMP)  ## run the benchmarks (figures go to BENCHMARKS.md by hand)
+	$(BIN)/python -m benchmarks
+
+schemas: $(STAMP)  ## regenerate schemas/*.json from the pydantic models
+	$(BIN)/python -m csdw_core.schemas_export schemas
+
+clean:  ## remove caches and local results (keeps .venv)
+	rm -rf .pytest_cache .ruff_cache .hypothesis reports/latest

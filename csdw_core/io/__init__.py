@@ -1,0 +1,1 @@
+"""I/O helpers: atomic outputs, config files, datasets."""

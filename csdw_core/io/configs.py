@@ -1,0 +1,51 @@
+"""Load pydantic configs from YAML or JSON files with errors that name the file and field."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import TypeVar
+
+import pydantic
+import yaml
+
+from csdw_core.errors import ConfigError
+
+M = TypeVar("M", bound=pydantic.BaseModel)
+
+
+def read_mapping(path: str | Path) -> dict:
+    """Read a YAML or JSON file holding one mapping."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file {path} does not exist", file=path)
+    text = path.read_text()
+    try:
+        data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+    except (json.JSONDecodeError, yaml.YAMLError) as exc:
+        raise ConfigError(f"cannot parse {path}: {exc}", file=path) from exc
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path} must hold a mapping, got {type(data).__name__}", file=path)
+    return data
+
+
+def validation_error(exc: pydantic.ValidationError, file: str | Path | None = None) -> ConfigError:
+    """Turn a pydantic ValidationError into a ConfigError naming the first bad field."""
+    errors = exc.errors()
+    first = errors[0] if errors else {"loc": (), "msg": str(exc)}
+    field = ".".join(str(p) for p in first["loc"]) or None
+    lines = [f"{'.'.join(str(p) for p in e['loc']) or '<root>'}: {e['msg']}" for e in errors]
+    title = exc.title
+    return ConfigError(f"invalid {title}: " + "; ".join(lines), file=file, field=field)
+
+
+def load_model(model: type[M], path: str | Path | None, **overrides: object) -> M:
+    """Build ``model`` from an optional YAML/JSON file plus keyword overrides."""
+    data = read_mapping(path) if path is not None else {}
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    try:
+        return model.model_validate(data)
+    except pydantic.ValidationError as exc:
+        raise validation_error(exc, file=path) from exc
