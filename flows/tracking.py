@@ -1,0 +1,145 @@
+"""MLflow tracking for the pipeline: one parent run per invocation, nested children.
+
+Uses :class:`mlflow.MlflowClient` with explicit run ids (no fluent active-run
+stack), so stages running in Prefect worker threads log to the right run.
+
+Layout (DESIGN.md section 6):
+- experiment ``csdw``: the pipeline's parent run (full resolved config as params,
+  the final table, the gain figure).
+- experiment ``csdw/<task>`` per task: a task run nested under nothing but tagged
+  with the pipeline run, holding nested stage runs (``<task>__ingest``,
+  ``<task>__calibrate``, ...) and one run per ``<task>__<setting>__<seed>``, so
+  the MLflow compare view lines up the four settings directly.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import mlflow
+from mlflow.entities import Metric, Param, RunTag
+from mlflow.tracking import MlflowClient
+
+DEFAULT_ROOT = Path("mlruns")
+PIPELINE_EXPERIMENT = "csdw"
+MAX_PARAM_LEN = 6000
+
+
+def default_tracking_uri(root: Path = DEFAULT_ROOT) -> str:
+    """``MLFLOW_TRACKING_URI`` if set, else ``sqlite:///mlruns/mlflow.db`` (absolute)."""
+    uri = os.environ.get("MLFLOW_TRACKING_URI")
+    if uri:
+        return uri
+    root = root.resolve()
+    root.mkdir(parents=True, exist_ok=True)
+    return f"sqlite:///{root / 'mlflow.db'}"
+
+
+def default_artifact_root(root: Path = DEFAULT_ROOT) -> str | None:
+    """Artifact root for experiments created against a local sqlite store."""
+    if os.environ.get("MLFLOW_TRACKING_URI") and not os.environ["MLFLOW_TRACKING_URI"].startswith(
+        "sqlite"
+    ):
+        return None  # a tracking server decides (mlflow-artifacts: or S3)
+    path = (root / "artifacts").resolve()
+    path.mkdir(parents=True, exist_ok=True)
+    return path.as_uri()
+
+
+class Tracker:
+    """Thin, thread-safe wrapper over MlflowClient for the pipeline's run layout."""
+
+    def __init__(self, tracking_uri: str | None = None, artifact_root: str | None = None) -> None:
+        self.tracking_uri = tracking_uri or default_tracking_uri()
+        self.artifact_root = artifact_root if artifact_root is not None else default_artifact_root()
+        self.client = MlflowClient(tracking_uri=self.tracking_uri)
+
+    # ----------------------------------------------------------- experiments
+    def experiment(self, name: str) -> str:
+        exp = self.client.get_experiment_by_name(name)
+        if exp is not None:
+            return exp.experiment_id
+        location = None
+        if self.artifact_root is not None:
+            location = f"{self.artifact_root}/{name.replace('/', '_')}"
+        try:
+            return self.client.create_experiment(name, artifact_location=location)
+        except mlflow.exceptions.MlflowException:  # created concurrently
+            return self.client.get_experiment_by_name(name).experiment_id
+
+    # ------------------------------------------------------------------ runs
+    def start_run(
+        self,
+        experiment: str,
+        name: str,
+        *,
+        parent: str | None = None,
+        tags: Mapping[str, str] | None = None,
+    ) -> str:
+        all_tags = {"mlflow.runName": name, **(tags or {})}
+        if parent is not None:
+            all_tags["mlflow.parentRunId"] = parent
+        run = self.client.create_run(self.experiment(experiment), run_name=name, tags=all_tags)
+        return run.info.run_id
+
+    def end_run(self, run_id: str, status: str = "FINISHED") -> None:
+        self.client.set_terminated(run_id, status=status)
+
+    def log_params(self, run_id: str, params: Mapping[str, Any]) -> None:
+        items = [Param(k, _param_value(v)) for k, v in sorted(params.items())]
+        for i in range(0, len(items), 100):
+            self.client.log_batch(run_id, params=items[i : i + 100])
+
+    def log_metrics(self, run_id: str, metrics: Mapping[str, float], step: int = 0) -> None:
+        ts = int(time.time() * 1000)
+        items = [
+            Metric(k, float(v), ts, step)
+            for k, v in sorted(metrics.items())
+            if v is not None and math.isfinite(float(v))
+        ]
+        for i in range(0, len(items), 1000):
+            self.client.log_batch(run_id, metrics=items[i : i + 1000])
+
+    def log_metric_history(self, run_id: str, rows: list[tuple[int, Mapping[str, float]]]) -> None:
+        """Log many steps at once (loss curves): one batch call per 1000 points."""
+        ts = int(time.time() * 1000)
+        items = [
+            Metric(k, float(v), ts, int(step))
+            for step, values in rows
+            for k, v in values.items()
+            if v is not None and math.isfinite(float(v))
+        ]
+        for i in range(0, len(items), 1000):
+            self.client.log_batch(run_id, metrics=items[i : i + 1000])
+
+    def set_tags(self, run_id: str, tags: Mapping[str, Any]) -> None:
+        self.client.log_batch(run_id, tags=[RunTag(k, str(v)) for k, v in tags.items()])
+
+    def log_artifact(self, run_id: str, path: str | Path, artifact_path: str | None = None) -> None:
+        path = Path(path)
+        if path.is_dir():
+            self.client.log_artifacts(run_id, str(path), artifact_path)
+        elif path.exists():
+            self.client.log_artifact(run_id, str(path), artifact_path)
+
+    def log_text(self, run_id: str, text: str, artifact_file: str) -> None:
+        self.client.log_text(run_id, text, artifact_file)
+
+    def log_dataset(self, run_id: str, name: str, source: str, digest: str, context: str) -> None:
+        """Record a dataset as a run input (shown in the MLflow UI's Datasets column)."""
+        from mlflow.entities import Dataset, DatasetInput, InputTag
+
+        ds = Dataset(name=name, digest=digest[:36], source_type="local", source=source)
+        self.client.log_inputs(
+            run_id, datasets=[DatasetInput(ds, tags=[InputTag("mlflow.data.context", context)])]
+        )
+
+
+def _param_value(v: Any) -> str:
+    s = str(v)
+    return s if len(s) <= MAX_PARAM_LEN else s[: MAX_PARAM_LEN - 3] + "..."
