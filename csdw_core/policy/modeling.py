@@ -1,0 +1,295 @@
+"""Flow-matching action-chunk policy (paper sec. 4.4 loss family, CPU-sized).
+
+The policy predicts a chunk of ``H`` joint targets from one observation::
+
+    observation at frame t:   x_t = [observation.state (D_s), environment_state (D_e), CNN(images)]
+    targets:                  a_t, a_{t+1}, ..., a_{t+H-1}          (H, D)
+    executed (receding):      a_t ... a_{t+n-1}, then re-plan at frame t+n
+
+Training (rectified flow): ``A0 ~ N(0, I)``, ``A1`` the normalised chunk, flow
+time ``tau ~ U(0, 1)``, ``A_tau = (1 - tau) A0 + tau A1``; the velocity field
+``v_theta(A_tau, tau, x_t)`` regresses ``A1 - A0``. The per-target error
+``l[b, n] = mean_d (v_theta - (A1 - A0))[b, n, d]^2`` (averaged over the action
+coordinates) is what :func:`csdw_core.policy.loss.weighted_flow_loss` weights
+(eq. 7). Inference integrates ``dA/dtau = v_theta`` with ``flow_steps`` Euler
+steps from noise to ``tau = 1``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from csdw_core.constants import ACTION, OBS_ENV_STATE, OBS_STATE
+from csdw_core.policy.configuration import PolicyConfig
+
+ACTION_IS_PAD = "action_is_pad"
+"""Batch key: ``(B, H)`` bool, True for chunk targets past the episode end."""
+ACTION_WEIGHT = "action_weight"
+"""Batch key: ``(B, H)`` float, each target's own frame weight ``w[i_b, q_bn]`` (0 on padding)."""
+
+
+@dataclass
+class NormStats:
+    """Mean/std normalisation statistics per feature, computed on the training split.
+
+    Attributes:
+        features: feature key -> {"mean": (D,), "std": (D,)} as float lists.
+    """
+
+    features: dict[str, dict[str, list[float]]] = field(default_factory=dict)
+
+    @classmethod
+    def compute(cls, arrays: dict[str, np.ndarray], std_floor: float = 1e-3) -> NormStats:
+        """Statistics of ``{key: (N, D) array}`` (rows = training frames)."""
+        feats = {}
+        for key, arr in arrays.items():
+            arr = np.asarray(arr, dtype=np.float64)
+            feats[key] = {
+                "mean": arr.mean(axis=0).tolist(),
+                "std": np.maximum(arr.std(axis=0), std_floor).tolist(),
+            }
+        return cls(feats)
+
+    def dim(self, key: str) -> int:
+        return len(self.features[key]["mean"]) if key in self.features else 0
+
+    def to_json(self) -> str:
+        return json.dumps({"features": self.features}, indent=2)
+
+    @classmethod
+    def from_json(cls, text: str) -> NormStats:
+        data = json.loads(text)
+        return cls(
+            {
+                k: {"mean": list(v["mean"]), "std": list(v["std"])}
+                for k, v in data["features"].items()
+            }
+        )
+
+
+def time_embedding(tau: Tensor, dim: int) -> Tensor:
+    """Sinusoidal embedding of the flow time: ``(B,)`` in [0, 1] -> ``(B, dim)``."""
+    half = dim // 2
+    freqs = torch.exp(
+        torch.linspace(0.0, math.log(1000.0), half, device=tau.device, dtype=tau.dtype)
+    )
+    ang = tau[:, None] * freqs[None, :] * math.pi
+    return torch.cat([torch.sin(ang), torch.cos(ang)], dim=-1)
+
+
+class ImageEncoder(nn.Module):
+    """Small CNN: ``(B, 3, h, w)`` float images in [0, 1] -> ``(B, F)`` features."""
+
+    def __init__(self, image_size: int, feature_dim: int) -> None:
+        super().__init__()
+        self.image_size = image_size
+        self.net = nn.Sequential(
+            nn.Conv2d(3, 16, 5, stride=2, padding=2),
+            nn.SiLU(),
+            nn.Conv2d(16, 32, 3, stride=2, padding=1),
+            nn.SiLU(),
+            nn.Conv2d(32, 64, 3, stride=2, padding=1),
+            nn.SiLU(),
+            nn.AdaptiveAvgPool2d(1),
+            nn.Flatten(),
+            nn.Linear(64, feature_dim),
+        )
+
+    def forward(self, images: Tensor) -> Tensor:
+        if images.shape[-2:] != (self.image_size, self.image_size):
+            images = F.interpolate(
+                images,
+                size=(self.image_size, self.image_size),
+                mode="bilinear",
+                align_corners=False,
+            )
+        return self.net(images * 2.0 - 1.0)
+
+
+class FlowMatchingPolicy(nn.Module):
+    """Velocity-field MLP ``v_theta(A_tau, tau, x)`` over a chunk of H joint targets.
+
+    Args:
+        config: architecture (H, widths, Euler steps, inputs).
+        stats: normalisation statistics; must hold ``observation.state`` and ``action``
+            (and ``observation.environment_state`` when ``config.use_env_state`` and present).
+            They become buffers, so they travel with the weights and the device.
+    """
+
+    def __init__(self, config: PolicyConfig, stats: NormStats) -> None:
+        super().__init__()
+        self.config = config
+        self.stats = stats
+        for key in (OBS_STATE, ACTION):
+            if key not in stats.features:
+                raise ValueError(f"normalisation stats lack {key!r}")
+        self.state_dim = stats.dim(OBS_STATE)
+        self.env_dim = stats.dim(OBS_ENV_STATE) if config.use_env_state else 0
+        self.action_dim = stats.dim(ACTION)
+        self.obs_keys = [OBS_STATE] + ([OBS_ENV_STATE] if self.env_dim else [])
+        for key in [*self.obs_keys, ACTION]:
+            buf = key.replace(".", "_")
+            self.register_buffer(
+                f"{buf}_mean", torch.tensor(stats.features[key]["mean"], dtype=torch.float32)
+            )
+            self.register_buffer(
+                f"{buf}_std", torch.tensor(stats.features[key]["std"], dtype=torch.float32)
+            )
+        self.image_encoders = nn.ModuleDict(
+            {
+                key.replace(".", "_"): ImageEncoder(config.image_size, config.image_feature_dim)
+                for key in config.image_keys
+            }
+        )
+        H, D = config.chunk_size, self.action_dim
+        in_dim = (
+            self.state_dim
+            + self.env_dim
+            + len(config.image_keys) * config.image_feature_dim
+            + H * D
+            + config.time_embed_dim
+        )
+        layers: list[nn.Module] = []
+        width = in_dim
+        for _ in range(config.num_layers):
+            layers += [nn.Linear(width, config.hidden_dim), nn.SiLU()]
+            width = config.hidden_dim
+        layers.append(nn.Linear(width, H * D))
+        self.velocity = nn.Sequential(*layers)
+
+    # -- normalisation -------------------------------------------------------------------------
+    def _norm(self, key: str, x: Tensor) -> Tensor:
+        buf = key.replace(".", "_")
+        return (x - getattr(self, f"{buf}_mean")) / getattr(self, f"{buf}_std")
+
+    def _unnorm(self, key: str, x: Tensor) -> Tensor:
+        buf = key.replace(".", "_")
+        return x * getattr(self, f"{buf}_std") + getattr(self, f"{buf}_mean")
+
+    def encode_observation(self, batch: dict[str, Tensor]) -> Tensor:
+        """Normalised observation features ``(B, D_o)`` from a batch of observations."""
+        parts = [self._norm(key, batch[key].float()) for key in self.obs_keys]
+        for key in self.config.image_keys:
+            parts.append(self.image_encoders[key.replace(".", "_")](batch[key].float()))
+        return torch.cat(parts, dim=-1)
+
+    def velocity_field(self, a_tau: Tensor, tau: Tensor, obs_feat: Tensor) -> Tensor:
+        """``v_theta``: ``(B, H, D)`` noisy normalised chunk, ``(B,)`` time, ``(B, D_o)`` -> ``(B, H, D)``."""
+        b = a_tau.shape[0]
+        x = torch.cat(
+            [obs_feat, a_tau.reshape(b, -1), time_embedding(tau, self.config.time_embed_dim)],
+            dim=-1,
+        )
+        return self.velocity(x).reshape(b, self.config.chunk_size, self.action_dim)
+
+    # -- training ------------------------------------------------------------------------------
+    def compute_loss(
+        self,
+        batch: dict[str, Tensor],
+        noise: Tensor | None = None,
+        tau: Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> Tensor:
+        """Per-target flow-matching errors ``l[b, n]``, shape ``(B, H)``.
+
+        Args:
+            batch: observations and ``action`` ``(B, H, D)`` raw chunk targets.
+            noise: ``(B, H, D)`` source sample ``A0``; drawn from ``generator`` when None.
+            tau: ``(B,)`` flow times in [0, 1]; drawn uniformly from ``generator`` when None.
+
+        Returns:
+            ``(B, H)`` squared velocity error of each target averaged over its ``D``
+            action coordinates. Padding and weights are applied by the loss (eq. 7).
+        """
+        a1 = self._norm(ACTION, batch[ACTION].float())
+        b = a1.shape[0]
+        if noise is None:
+            noise = torch.randn(a1.shape, generator=generator, device="cpu").to(a1.device)
+        if tau is None:
+            tau = torch.rand((b,), generator=generator, device="cpu").to(a1.device)
+        a_tau = (1.0 - tau[:, None, None]) * noise + tau[:, None, None] * a1
+        v = self.velocity_field(a_tau, tau, self.encode_observation(batch))
+        return ((v.float() - (a1 - noise)) ** 2).mean(dim=-1)
+
+    # -- inference -----------------------------------------------------------------------------
+    @torch.no_grad()
+    def sample_actions(
+        self, batch: dict[str, Tensor], generator: torch.Generator | None = None
+    ) -> Tensor:
+        """Euler-integrate the flow from noise to a raw action chunk ``(B, H, D)``."""
+        obs_feat = self.encode_observation(batch)
+        b = obs_feat.shape[0]
+        shape = (b, self.config.chunk_size, self.action_dim)
+        a = torch.randn(shape, generator=generator, device="cpu").to(obs_feat.device)
+        steps = self.config.flow_steps
+        dt = 1.0 / steps
+        for k in range(steps):
+            tau = torch.full((b,), k * dt, device=obs_feat.device)
+            a = a + dt * self.velocity_field(a, tau, obs_feat).float()
+        return self._unnorm(ACTION, a)
+
+
+def env_observation_to_batch(
+    obs: dict[str, Any], config: PolicyConfig, device: torch.device | str = "cpu"
+) -> dict[str, Tensor]:
+    """Map one gym observation (``agent_pos``, ``environment_state``, ``pixels``) to a batch of 1."""
+    batch = {OBS_STATE: torch.as_tensor(np.asarray(obs["agent_pos"], dtype=np.float32))[None]}
+    if "environment_state" in obs:
+        batch[OBS_ENV_STATE] = torch.as_tensor(
+            np.asarray(obs["environment_state"], dtype=np.float32)
+        )[None]
+    for key in config.image_keys:
+        cam = key.rsplit(".", 1)[-1]
+        img = np.asarray(obs["pixels"][cam])  # (h, w, 3) uint8
+        batch[key] = torch.as_tensor(img).permute(2, 0, 1)[None].float() / 255.0
+    return {k: v.to(device) for k, v in batch.items()}
+
+
+class RecedingHorizonController:
+    """Execute the first ``n_action_steps`` targets of each predicted chunk, then re-plan.
+
+    ::
+
+        frame:   t  t+1 ... t+n-1 | t+n ...
+        chunk:   [a_t ... a_{t+H-1}] predicted at t; a_t..a_{t+n-1} executed
+                                  | new chunk predicted from the observation at t+n
+    """
+
+    def __init__(
+        self,
+        policy: FlowMatchingPolicy,
+        n_action_steps: int | None = None,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        self.policy = policy
+        self.n_action_steps = n_action_steps or policy.config.n_action_steps
+        if not 1 <= self.n_action_steps <= policy.config.chunk_size:
+            raise ValueError(
+                f"n_action_steps must be in [1, {policy.config.chunk_size}], got {self.n_action_steps}"
+            )
+        self.generator = generator
+        self._queue: deque[np.ndarray] = deque()
+        self.replans = 0
+
+    def reset(self) -> None:
+        self._queue.clear()
+        self.replans = 0
+
+    def act(self, obs: dict[str, Any]) -> np.ndarray:
+        """The next joint target ``(D,)`` for a gym observation."""
+        if not self._queue:
+            device = next(self.policy.parameters()).device
+            batch = env_observation_to_batch(obs, self.policy.config, device)
+            chunk = self.policy.sample_actions(batch, generator=self.generator)[0]
+            self._queue.extend(chunk[: self.n_action_steps].cpu().numpy().astype(np.float32))
+            self.replans += 1
+        return self._queue.popleft()
