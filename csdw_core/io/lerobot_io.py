@@ -1,0 +1,539 @@
+"""Read LeRobot datasets from a local root (codebase v3.0 and v2.1).
+
+* **v3.0**: metadata through lerobot's own :class:`LeRobotDatasetMetadata`
+  (``root=...``, offline); frames straight from the data parquet files with
+  pyarrow, one read per file, split by episode (``LeRobotDataset.__getitem__``
+  decodes one frame at a time and is ~1000x slower for whole columns).
+* **v2.1**: lerobot 0.6 refuses to open it (``BackwardCompatibilityError``) and
+  ships an in-place converter (``lerobot.scripts.convert_dataset_v21_to_v30``)
+  that rewrites the dataset, moves the original aside and concatenates videos.
+  A reader must not modify its input, and copying a dataset with videos to
+  convert it only to read two float columns is wasteful, so v2.1 is read from
+  its documented layout directly: ``meta/info.json``, ``meta/episodes.jsonl``,
+  ``meta/tasks.jsonl`` and one parquet file per episode at ``info.data_path``.
+  The tests check this reader against lerobot's converter on the same data.
+
+Every problem is a :class:`~csdw_core.errors.DatasetError` naming the file, the
+episode and the field.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import re
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from csdw_core.channels import ChannelMap, PairedChannels, pair_channels
+from csdw_core.constants import ACTION, EPISODE_INDEX, FRAME_INDEX, INDEX, OBS_STATE, TIMESTAMP
+from csdw_core.episodes import Episode
+from csdw_core.errors import ChannelMapError, ConfigError, CsdwError, DatasetError
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")  # never reach the Hub from a reader
+
+INFO_FILE = "meta/info.json"
+SUPPORTED_VERSIONS = ("v3.0", "v2.1")
+_KEY_COLUMNS = (INDEX, FRAME_INDEX, TIMESTAMP)
+
+
+def feature_names(feature: dict[str, Any], key: str | None = None) -> list[str]:
+    """The coordinate names of a LeRobot feature, as a flat list.
+
+    ``names`` may be a flat list (``["x", "y"]``), a nested list
+    (``[["x", "y"]]``), or a dict of lists (``{"motors": ["x", "y"]}``, several
+    entries are concatenated in order). Missing names become ``"0".."D-1"``.
+    Raises :class:`DatasetError` (``field=key``) when the count does not match
+    the feature's shape.
+    """
+    shape = tuple(feature.get("shape") or ())
+    size = int(np.prod(shape)) if shape else 1
+    raw = feature.get("names")
+
+    def flatten(obj: Any) -> list[str]:
+        if obj is None:
+            return []
+        if isinstance(obj, str):
+            return [obj]
+        if isinstance(obj, dict):
+            return [n for v in obj.values() for n in flatten(v)]
+        if isinstance(obj, list | tuple):
+            return [n for v in obj for n in flatten(v)]
+        return [str(obj)]
+
+    names = flatten(raw)
+    if not names:
+        return [str(i) for i in range(size)]
+    if len(names) != size:
+        raise DatasetError(
+            f"feature {key!r} has shape {list(shape)} but {len(names)} names {names}",
+            field=key,
+        )
+    return names
+
+
+@dataclass
+class DatasetInfo:
+    """What a LeRobot dataset holds (from ``meta/``).
+
+    Attributes:
+        root: the dataset root.
+        codebase_version: ``"v3.0"`` or ``"v2.1"``.
+        fps: frames per second.
+        features: the raw ``features`` dict of ``info.json``.
+        num_episodes: number of episodes.
+        num_frames: total frames.
+        episode_lengths: episode index -> number of frames.
+        names: feature key -> flat coordinate names (for every non-image feature).
+        tasks: task index -> task text.
+        episode_files: episode index -> its data parquet file (absolute path).
+    """
+
+    root: Path
+    codebase_version: str
+    fps: float
+    features: dict[str, dict]
+    num_episodes: int
+    num_frames: int
+    episode_lengths: dict[int, int]
+    names: dict[str, list[str]]
+    tasks: dict[int, str]
+    episode_files: dict[int, Path] = field(default_factory=dict)
+
+    @property
+    def info_file(self) -> Path:
+        return self.root / INFO_FILE
+
+    @property
+    def episode_indices(self) -> list[int]:
+        return sorted(self.episode_lengths)
+
+
+def _quiet_lerobot() -> None:
+    # torchcodec cannot load without FFmpeg here; lerobot logs a long traceback
+    # at import before falling back to pyav, which the pipeline never needs.
+    logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
+    logging.getLogger("lerobot.datasets.utils").setLevel(logging.ERROR)
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DatasetError(f"cannot read {path.name}: {exc}", file=path) from exc
+
+
+def _read_jsonl(path: Path) -> list[dict]:
+    if not path.is_file():
+        raise DatasetError(f"missing {path.name} (v2.1 layout)", file=path)
+    rows = []
+    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError as exc:
+            raise DatasetError(f"line {lineno} is not JSON: {exc}", file=path) from exc
+    return rows
+
+
+def _names_of(features: dict[str, dict], info_file: Path) -> dict[str, list[str]]:
+    out = {}
+    for key, ft in features.items():
+        if ft.get("dtype") in ("image", "video"):
+            continue
+        try:
+            out[key] = feature_names(ft, key)
+        except DatasetError as exc:
+            raise DatasetError(exc.message, file=info_file, field=key) from exc
+    return out
+
+
+def _read_v30(root: Path, raw: dict) -> DatasetInfo:
+    info_file = root / INFO_FILE
+    if not (root / "meta" / "episodes").is_dir():
+        raise DatasetError(
+            "missing meta/episodes/ (a v3.0 dataset needs its episode index)",
+            file=root / "meta" / "episodes",
+        )
+    _quiet_lerobot()
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+
+    try:
+        meta = LeRobotDatasetMetadata(repo_id=f"local/{root.name}", root=root)
+    except CsdwError:
+        raise
+    except Exception as exc:  # lerobot raises many kinds on malformed metadata
+        raise DatasetError(
+            f"lerobot cannot read the dataset metadata: {type(exc).__name__}: {exc}",
+            file=root / "meta",
+        ) from exc
+    episodes = meta.episodes
+    if episodes is None or len(episodes) == 0:
+        raise DatasetError("the dataset has no episodes", file=root / "meta" / "episodes")
+    cols = episodes.select_columns(
+        ["episode_index", "length", "data/chunk_index", "data/file_index"]
+    ).to_dict()
+    lengths, files = {}, {}
+    for ep, length, chunk, fidx in zip(
+        cols["episode_index"],
+        cols["length"],
+        cols["data/chunk_index"],
+        cols["data/file_index"],
+        strict=True,
+    ):
+        lengths[int(ep)] = int(length)
+        files[int(ep)] = root / meta.data_path.format(chunk_index=int(chunk), file_index=int(fidx))
+    tasks = {}
+    if meta.tasks is not None:
+        tasks = {int(row.task_index): str(task) for task, row in meta.tasks.iterrows()}
+    features = dict(meta.features)
+    return DatasetInfo(
+        root=root,
+        codebase_version=str(meta.info.codebase_version),
+        fps=float(meta.fps),
+        features=features,
+        num_episodes=len(lengths),
+        num_frames=sum(lengths.values()),
+        episode_lengths=lengths,
+        names=_names_of(features, info_file),
+        tasks=tasks,
+        episode_files=files,
+    )
+
+
+def _read_v21(root: Path, raw: dict) -> DatasetInfo:
+    info_file = root / INFO_FILE
+    for key in ("fps", "features", "data_path"):
+        if key not in raw:
+            raise DatasetError(f"info.json lacks {key!r}", file=info_file, field=key)
+    chunks_size = int(raw.get("chunks_size", 1000))
+    episodes = _read_jsonl(root / "meta" / "episodes.jsonl")
+    if not episodes:
+        raise DatasetError("the dataset has no episodes", file=root / "meta" / "episodes.jsonl")
+    lengths, files = {}, {}
+    for row in episodes:
+        try:
+            ep, length = int(row["episode_index"]), int(row["length"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DatasetError(
+                f"episode record {row} lacks episode_index/length",
+                file=root / "meta" / "episodes.jsonl",
+                field="length",
+            ) from exc
+        lengths[ep] = length
+        files[ep] = root / raw["data_path"].format(
+            episode_chunk=ep // chunks_size, episode_index=ep
+        )
+    tasks_path = root / "meta" / "tasks.jsonl"
+    tasks = (
+        {int(r["task_index"]): str(r["task"]) for r in _read_jsonl(tasks_path)}
+        if tasks_path.exists()
+        else {}
+    )
+    features = {k: dict(v) for k, v in raw["features"].items()}
+    return DatasetInfo(
+        root=root,
+        codebase_version="v2.1",
+        fps=float(raw["fps"]),
+        features=features,
+        num_episodes=len(lengths),
+        num_frames=sum(lengths.values()),
+        episode_lengths=lengths,
+        names=_names_of(features, info_file),
+        tasks=tasks,
+        episode_files=files,
+    )
+
+
+def read_info(root: str | Path) -> DatasetInfo:
+    """Read a LeRobot dataset's metadata (v3.0 through lerobot, v2.1 from its layout).
+
+    Raises:
+        DatasetError: the root or ``meta/info.json`` is missing or malformed, the
+            codebase version is neither v3.0 nor v2.1, or there are no episodes.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise DatasetError(f"dataset root {root} does not exist", file=root)
+    info_file = root / INFO_FILE
+    if not info_file.is_file():
+        raise DatasetError(
+            f"{root} is not a LeRobot dataset: {INFO_FILE} is missing", file=info_file
+        )
+    raw = _read_json(info_file)
+    if not isinstance(raw, dict):
+        raise DatasetError("info.json must hold an object", file=info_file)
+    version = raw.get("codebase_version")
+    if version == "v3.0":
+        return _read_v30(root, raw)
+    if version == "v2.1":
+        return _read_v21(root, raw)
+    raise DatasetError(
+        f"unsupported codebase_version {version!r}; supported: {list(SUPPORTED_VERSIONS)}",
+        file=info_file,
+        field="codebase_version",
+    )
+
+
+def _column_array(col: pa.ChunkedArray, n: int) -> np.ndarray:
+    """A parquet column -> ``(n, D)`` array (list columns) or ``(n,)`` (scalar columns)."""
+    col = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
+    if pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type):
+        values = col.flatten()
+        if len(values) % max(n, 1):
+            raise ValueError("rows of unequal length")
+        return values.to_numpy(zero_copy_only=False).reshape(n, -1) if n else np.zeros((0, 0))
+    return col.to_numpy(zero_copy_only=False)
+
+
+def _check_finite(arr: np.ndarray, *, file: Path, episode: int, key: str, names: list[str]) -> None:
+    if not np.issubdtype(arr.dtype, np.floating):
+        return
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        frame, coord = (int(i) for i in np.argwhere(bad)[0])
+        name = names[coord] if coord < len(names) else str(coord)
+        raise DatasetError(
+            f"{key}[{name}] is {arr[frame, coord]} at frame {frame} "
+            f"({int(bad.sum())} non-finite values in this episode)",
+            file=file,
+            episode=episode,
+            field=key,
+        )
+
+
+def _check_keys(info: DatasetInfo, keys: Sequence[str]) -> None:
+    for key in keys:
+        if key not in info.features:
+            known = [k for k in info.features if k not in (*_KEY_COLUMNS, EPISODE_INDEX)]
+            raise DatasetError(
+                f"the dataset has no feature {key!r}; features: {known}",
+                file=info.info_file,
+                field=key,
+            )
+        if info.features[key].get("dtype") in ("image", "video"):
+            raise DatasetError(
+                f"feature {key!r} is an {info.features[key]['dtype']}; only numeric features "
+                "can be read as arrays",
+                file=info.info_file,
+                field=key,
+            )
+
+
+def _select_episodes(info: DatasetInfo, episodes: Sequence[int] | None) -> list[int]:
+    if episodes is None:
+        return info.episode_indices
+    out = []
+    for ep in episodes:
+        if int(ep) not in info.episode_lengths:
+            raise DatasetError(
+                f"episode {ep} is not in the dataset (episodes 0..{info.num_episodes - 1})",
+                file=info.root / "meta",
+                episode=int(ep),
+                field=EPISODE_INDEX,
+            )
+        out.append(int(ep))
+    return sorted(set(out))
+
+
+def iter_episode_frames(
+    root: str | Path | DatasetInfo,
+    keys: Sequence[str],
+    episodes: Sequence[int] | None = None,
+) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+    """Stream whole episodes' columns, reading each parquet file once.
+
+    Args:
+        root: the dataset root (or a :class:`DatasetInfo` already read).
+        keys: numeric feature keys to read (``action``, ``observation.state``...).
+        episodes: episode indices (default: all), yielded in ascending order.
+
+    Yields:
+        ``(episode_index, arrays)`` with ``arrays[key]`` ``(T, D)`` for each of
+        ``keys`` plus ``index``, ``frame_index`` (int64) and ``timestamp``
+        (float) as ``(T,)``, rows sorted by ``frame_index``.
+
+    Raises:
+        DatasetError: unknown key (``field``), missing or unreadable data file
+            (``file``), a NaN/inf value (``episode``, ``field``), or an episode
+            whose row count disagrees with the metadata.
+    """
+    info = root if isinstance(root, DatasetInfo) else read_info(root)
+    keys = list(dict.fromkeys(keys))
+    _check_keys(info, keys)
+    wanted = _select_episodes(info, episodes)
+    by_file: dict[Path, list[int]] = {}
+    for ep in wanted:
+        by_file.setdefault(info.episode_files[ep], []).append(ep)
+    columns = list(dict.fromkeys([*keys, *_KEY_COLUMNS, EPISODE_INDEX]))
+    for path, eps in by_file.items():
+        if not path.is_file():
+            raise DatasetError("data file is missing", file=path, episode=eps[0])
+        try:
+            table = pq.read_table(path, columns=columns)
+        except (pa.ArrowInvalid, OSError, KeyError) as exc:
+            raise DatasetError(f"cannot read data file: {exc}", file=path, episode=eps[0]) from exc
+        ep_col = table.column(EPISODE_INDEX)
+        for ep in eps:
+            sub = table.filter(pc.equal(ep_col, ep))
+            n = sub.num_rows
+            if n != info.episode_lengths[ep]:
+                raise DatasetError(
+                    f"episode has {n} rows in the data file but length "
+                    f"{info.episode_lengths[ep]} in the metadata",
+                    file=path,
+                    episode=ep,
+                    field="length",
+                )
+            order = np.argsort(sub.column(FRAME_INDEX).to_numpy(), kind="stable")
+            arrays: dict[str, np.ndarray] = {}
+            for key in columns:
+                if key == EPISODE_INDEX:
+                    continue
+                try:
+                    arr = _column_array(sub.column(key), n)
+                except (ValueError, pa.ArrowInvalid) as exc:
+                    raise DatasetError(
+                        f"column cannot be read as an array: {exc}",
+                        file=path,
+                        episode=ep,
+                        field=key,
+                    ) from exc
+                arr = arr[order]
+                if key in keys:
+                    if arr.ndim == 1:
+                        arr = arr[:, None]
+                    _check_finite(
+                        arr, file=path, episode=ep, key=key, names=info.names.get(key, [])
+                    )
+                arrays[key] = arr
+            arrays[INDEX] = arrays[INDEX].astype(np.int64)
+            arrays[FRAME_INDEX] = arrays[FRAME_INDEX].astype(np.int64)
+            yield ep, arrays
+
+
+def _load_channel_map(channel_map: ChannelMap | str | Path | None) -> ChannelMap | None:
+    if channel_map is None or isinstance(channel_map, ChannelMap):
+        return channel_map
+    return ChannelMap.load(channel_map)
+
+
+def paired_episodes(
+    root: str | Path,
+    channel_map: ChannelMap | str | Path | None = None,
+    episodes: Sequence[int] | None = None,
+    *,
+    command_key: str = ACTION,
+    state_key: str = OBS_STATE,
+    min_frames: int = 2,
+) -> tuple[PairedChannels, Callable[[], Iterator[Episode]]]:
+    """Pair a dataset's command and state channels and stream its episodes.
+
+    Returns:
+        ``(channels, source)``: the pairing and a zero-argument callable that
+        streams :class:`~csdw_core.episodes.Episode` objects (``(T, J)``
+        command/state, ``index``, ``frame_index``), so calibration can make two
+        passes with bounded memory.
+
+    Raises:
+        DatasetError: missing dataset or key, an episode shorter than
+            ``min_frames`` (checked on the metadata before any frame is read),
+            NaN/inf in a frame (when streamed).
+        ChannelMapError: the channels cannot be paired (see
+            :func:`csdw_core.channels.pair_channels`).
+    """
+    info = read_info(root)
+    _check_keys(info, [command_key, state_key])
+    cmap = _load_channel_map(channel_map)
+    map_file = channel_map if isinstance(channel_map, str | Path) else None
+    try:
+        channels = pair_channels(
+            info.names[command_key],
+            info.names[state_key],
+            cmap,
+            file=map_file or info.info_file,
+        )
+    except ChannelMapError as exc:
+        if exc.field == "names":
+            exc.field = f"{command_key}/{state_key} names"
+        raise
+    wanted = _select_episodes(info, episodes)
+    if not wanted:
+        raise DatasetError("no episodes selected", file=info.root / "meta", field=EPISODE_INDEX)
+    for ep in wanted:
+        if info.episode_lengths[ep] < min_frames:
+            raise DatasetError(
+                f"episode has {info.episode_lengths[ep]} frame(s); CSDW needs at least "
+                f"{min_frames} (drop it with --episodes)",
+                file=info.episode_files[ep],
+                episode=ep,
+                field="length",
+            )
+
+    def source() -> Iterator[Episode]:
+        for ep, arrays in iter_episode_frames(info, [command_key, state_key], wanted):
+            command, state = channels.select(arrays[command_key], arrays[state_key])
+            yield Episode(
+                episode_index=ep,
+                command=command,
+                state=state,
+                index=arrays[INDEX],
+                frame_index=arrays[FRAME_INDEX],
+            )
+
+    return channels, source
+
+
+_RANGE = re.compile(r"^(\d+)?\s*-\s*(\d+)?$")
+
+
+def parse_episode_spec(spec: str | None, available: Sequence[int]) -> list[int]:
+    """Parse ``--episodes``: ``"0-9,12,20-"`` (ranges inclusive, open ends allowed).
+
+    ``None``, ``""`` and ``"all"`` select every available episode. Named splits
+    (``"train"``) are not supported. Raises :class:`ConfigError`
+    (``field="--episodes"``) for a malformed spec or episodes not in ``available``.
+    """
+    avail = sorted(int(a) for a in available)
+    if spec is None or spec.strip().lower() in ("", "all"):
+        return avail
+    if not avail:
+        raise ConfigError("the dataset has no episodes to select", field="--episodes")
+    chosen: set[int] = set()
+    for token in spec.split(","):
+        token = token.strip()
+        if not token:
+            continue
+        if token.isdigit():
+            lo = hi = int(token)
+        else:
+            m = _RANGE.match(token)
+            if m is None or (m.group(1) is None and m.group(2) is None):
+                raise ConfigError(
+                    f"cannot parse episode spec {spec!r} at {token!r}: use indices and inclusive "
+                    "ranges like '0-9,12,20-' (named splits such as 'train' are not supported)",
+                    field="--episodes",
+                )
+            lo = int(m.group(1)) if m.group(1) is not None else avail[0]
+            hi = int(m.group(2)) if m.group(2) is not None else avail[-1]
+            if hi < lo:
+                raise ConfigError(f"empty range {token!r} in {spec!r}", field="--episodes")
+        selected = [a for a in avail if lo <= a <= hi]
+        if token.isdigit() and not selected:
+            raise ConfigError(
+                f"episode {lo} is not in the dataset (episodes {avail[0]}..{avail[-1]})",
+                field="--episodes",
+            )
+        chosen.update(selected)
+    if not chosen:
+        raise ConfigError(f"episode spec {spec!r} selects no episode", field="--episodes")
+    return sorted(chosen)
