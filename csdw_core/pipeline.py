@@ -321,13 +321,15 @@ def completed(out: Path) -> dict | None:
     return None
 
 
-def run_stage(out: Path, body: Callable[[Path], dict]) -> dict:
+def run_stage(out: Path, body: Callable[[Path], dict], *, resumable: bool = False) -> dict:
     """Run ``body(tmp_dir)`` unless ``out`` is complete; publish its directory atomically.
 
-    ``body`` writes into a fresh temporary directory and returns a JSON-able
+    ``body`` writes into a temporary directory and returns a JSON-able
     result (paths relative to the directory are made absolute on return). The
     directory is renamed into place with the ``_SUCCESS.json`` marker last, so a
-    killed stage leaves nothing that looks finished.
+    killed stage leaves nothing that looks finished. A ``resumable`` stage gets
+    back the temporary directory a killed attempt left (its checkpoints); any
+    other stage starts from an empty one.
     """
     done = completed(out)
     if done is not None:
@@ -335,10 +337,10 @@ def run_stage(out: Path, body: Callable[[Path], dict]) -> dict:
         return done
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.parent / f".{out.name}.partial"
-    if tmp.exists():
-        # A previous attempt was killed mid-stage. Stages that can resume inside
-        # themselves (training) find their own checkpoints here.
-        pass
+    if tmp.exists() and not resumable:
+        # A previous attempt was killed mid-stage: start this stage afresh. Stages
+        # that resume inside themselves (training) keep their checkpoints here.
+        shutil.rmtree(tmp)
     tmp.mkdir(exist_ok=True)
     started = time.perf_counter()
     result = body(tmp)

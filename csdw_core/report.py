@@ -297,3 +297,27 @@ def plot_gains(df: pd.DataFrame, tasks: Sequence[str], out: Path) -> Path:
         fig.savefig(tmp, format="png", dpi=120)
     plt.close(fig)
     return out
+
+
+def localisation_markdown(localisations: Mapping[str, Mapping[str, float]]) -> str:
+    """Markdown table: where each task's frame weights fall relative to constrained contact."""
+    rows = [(t, v) for t, v in localisations.items() if v]
+    if not rows:
+        return ""
+    lines = [
+        "### Where the weights fall (simulator ground truth, never used for scoring)",
+        "",
+        "| Task | AUROC of w_t for constrained-contact frames | Share of extra weight in contact frames | Share of frames in contact |",
+        "|---|---:|---:|---:|",
+    ]
+    for task, v in rows:
+        lines.append(
+            f"| {TASK_TITLES.get(task, task)} | {v['auroc']:.3f} | "
+            f"{_pct(v['extra_weight_share_in_contact'])} | {_pct(v['contact_frame_share'])} |"
+        )
+    lines += [
+        "",
+        "A uniform weighting puts the share of frames in contact on contact frames; CSDW does "
+        "better when the extra-weight share exceeds it and the AUROC exceeds 0.5.",
+    ]
+    return "\n".join(lines) + "\n"
