@@ -33,7 +33,15 @@ def synth_episodes(lengths=(23, 17, 30), d_s=4, d_e=3, seed=0):
         env = rng.normal(0, 1, size=(t, d_e)).astype(np.float32)
         idx = np.arange(start, start + t)
         obs.append(
-            (ep, {OBS_STATE: s.astype(np.float32), OBS_ENV_STATE: env, INDEX: idx, FRAME_INDEX: np.arange(t)})
+            (
+                ep,
+                {
+                    OBS_STATE: s.astype(np.float32),
+                    OBS_ENV_STATE: env,
+                    INDEX: idx,
+                    FRAME_INDEX: np.arange(t),
+                },
+            )
         )
         state_target = np.vstack([s[1:], s[-1:]])
         score = rng.uniform(0, 1, size=t)
@@ -52,7 +60,13 @@ def synth_episodes(lengths=(23, 17, 30), d_s=4, d_e=3, seed=0):
                 }
             )
             w_rows.append(
-                {INDEX: int(idx[f]), EPISODE_INDEX: ep, FRAME_INDEX: f, "score": score[f], "weight": 1 + score[f]}
+                {
+                    INDEX: int(idx[f]),
+                    EPISODE_INDEX: ep,
+                    FRAME_INDEX: f,
+                    "score": score[f],
+                    "weight": 1 + score[f],
+                }
             )
         start += t
     return obs, pd.DataFrame(lab_rows), pd.DataFrame(w_rows)
