@@ -1,0 +1,213 @@
+"""``csdw calibrate``, ``csdw score``, ``csdw plot-episode`` and ``csdw --version``.
+
+Heavy modules (lerobot, matplotlib, the core) are imported inside the commands
+so that ``csdw --help`` stays fast and one broken stage cannot break the others.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from csdw_core import __version__
+from csdw_core.cli.app import app, console
+from csdw_core.errors import DatasetError, OutputExistsError
+
+
+def _version(value: bool) -> None:
+    if value:
+        console.print(f"csdw {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    """Command-State Discrepancy Weighting: ingest, calibrate, score, train, evaluate."""
+
+
+DatasetRoot = Annotated[
+    Path, typer.Argument(help="Root of a local LeRobot dataset (codebase v3.0 or v2.1).")
+]
+ChannelMapOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--channel-map",
+        help="YAML/JSON channel map pairing command and state coordinates "
+        "(required when their names or lengths differ).",
+    ),
+]
+ConfigOpt = Annotated[
+    Path | None, typer.Option("--config", help="YAML/JSON CsdwConfig overriding the defaults.")
+]
+OverwriteOpt = Annotated[
+    bool, typer.Option("--overwrite", help="Replace the output if it already exists.")
+]
+EpisodesOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--episodes", help="Episodes to use, e.g. '0-9,12,20-' (inclusive ranges; default all)."
+    ),
+]
+
+
+def _refuse_existing(path: Path, overwrite: bool) -> None:
+    # Fail before minutes of work, not after; the atomic write checks again.
+    if path.exists() and not overwrite:
+        raise OutputExistsError(f"{path} already exists; pass --overwrite to replace it", file=path)
+
+
+def _episodes(root: Path, spec: str | None) -> list[int] | None:
+    if spec is None:
+        return None
+    from csdw_core.io.lerobot_io import parse_episode_spec, read_info
+
+    return parse_episode_spec(spec, read_info(root).episode_indices)
+
+
+def _config(path: Path | None):
+    from csdw_core.config import CsdwConfig
+
+    return CsdwConfig.from_file(str(path) if path is not None else None)
+
+
+@app.command("calibrate")
+def calibrate_cmd(
+    dataset_root: DatasetRoot,
+    out: Annotated[Path, typer.Option("--out", help="Where to write calibration.json.")],
+    channel_map: ChannelMapOpt = None,
+    episodes: Annotated[
+        str | None,
+        typer.Option(
+            "--episodes",
+            help="Training episodes to calibrate on, e.g. '0-9,12,20-' (default all).",
+        ),
+    ] = None,
+    config: ConfigOpt = None,
+    overwrite: OverwriteOpt = False,
+) -> None:
+    """Calibrate every paired channel (ranges, polarity, response time, noise floor, rate)."""
+    from csdw_core.pipeline_core import calibrate_dataset
+
+    _refuse_existing(out, overwrite)
+    cfg = _config(config)
+    eps = _episodes(dataset_root, episodes)
+    calib, _ = calibrate_dataset(dataset_root, cfg, channel_map, eps)
+    calib.save(out, overwrite=overwrite)
+    active = [c.name for c in calib.channels if c.active]
+    console.print(
+        f"calibrated {len(calib.channels)} channels ({len(active)} active) on "
+        f"{len(calib.episodes)} episodes, k_bar={calib.k_bar} frames -> {out}"
+    )
+    if calib.inactive:
+        console.print(f"inactive channels: {', '.join(calib.inactive)}")
+
+
+@app.command("score")
+def score_cmd(
+    dataset_root: DatasetRoot,
+    calibration: Annotated[
+        Path, typer.Option("--calibration", help="calibration.json from `csdw calibrate`.")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Where to write weights.parquet.")],
+    config: ConfigOpt = None,
+    channel_map: ChannelMapOpt = None,
+    episodes: EpisodesOpt = None,
+    overwrite: OverwriteOpt = False,
+) -> None:
+    """Score every frame: X, E, r, C_r, C_l, C_e, score, weight w_t and the Hybrid mask."""
+    from csdw_core.calibration import Calibration
+    from csdw_core.io.weights_io import write_weights
+    from csdw_core.pipeline_core import score_dataset
+
+    _refuse_existing(out, overwrite)
+    calib = Calibration.load(calibration)
+    cfg = _config(config)
+    eps = _episodes(dataset_root, episodes)
+    table = score_dataset(dataset_root, calib, cfg, channel_map, eps)
+    write_weights(out, table, overwrite=overwrite, **table.attrs)
+    w = table["weight"].to_numpy()
+    console.print(
+        f"scored {len(table)} frames of {table['episode_index'].nunique()} episodes: "
+        f"median w={float(_median(w)):.3f}, {float((w > 1.2).mean()):.1%} with w>1.2, "
+        f"hybrid threshold {table.attrs['threshold']:.4f} "
+        f"({float(table['hybrid'].mean()):.1%} command targets) -> {out}"
+    )
+
+
+def _median(values) -> float:
+    import numpy as np
+
+    return float(np.median(values)) if len(values) else float("nan")
+
+
+@app.command("plot-episode")
+def plot_episode_cmd(
+    dataset_root: DatasetRoot,
+    weights: Annotated[
+        Path, typer.Option("--weights", help="weights.parquet from `csdw score`.")
+    ],
+    episode: Annotated[int, typer.Option("--episode", help="Episode index to draw.")],
+    out: Annotated[Path, typer.Option("--out", help="Where to write the PNG.")],
+    calibration: Annotated[
+        Path | None,
+        typer.Option(
+            "--calibration", help="calibration.json: draw calibrated [0, 1] channels, not raw."
+        ),
+    ] = None,
+    channel_map: ChannelMapOpt = None,
+    overwrite: OverwriteOpt = False,
+) -> None:
+    """Draw one episode: command and state per channel, the stacked profiles and w_t."""
+    from csdw_core.io.lerobot_io import paired_episodes, read_info
+    from csdw_core.io.weights_io import read_weights
+    from csdw_core.plots import plot_episode
+
+    _refuse_existing(out, overwrite)
+    table, meta = read_weights(weights)
+    rows = table[table["episode_index"] == episode].sort_values("frame_index")
+    if rows.empty:
+        raise DatasetError(
+            f"episode {episode} has no rows in the weights file",
+            file=weights,
+            episode=episode,
+            field="episode_index",
+        )
+    info = read_info(dataset_root)
+    channels, source = paired_episodes(dataset_root, channel_map, [episode])
+    ep = next(iter(source()))
+    if len(rows) != ep.num_frames:
+        raise DatasetError(
+            f"the weights file has {len(rows)} rows for episode {episode}, the dataset "
+            f"{ep.num_frames} frames: it was scored on another dataset",
+            file=weights,
+            episode=episode,
+            field="frame_index",
+        )
+    command, state = ep.command, ep.state
+    if calibration is not None:
+        from csdw_core.calibration import Calibration, calibrated_streams
+
+        calib = Calibration.load(calibration)
+        command, state = calibrated_streams(command, state, calib.arrays())
+    plot_episode(
+        command,
+        state,
+        channels.names,
+        rows,
+        out,
+        gamma=float(meta["gamma"]),
+        fps=info.fps,
+        calibrated=calibration is not None,
+        title=f"{dataset_root.name} - episode {episode}",
+        overwrite=overwrite,
+    )
+    console.print(f"episode {episode} ({ep.num_frames} frames) -> {out}")
