@@ -1,0 +1,237 @@
+"""MCAP recordings -> one LeRobot v3 dataset (``csdw ingest mcap``)."""
+
+from __future__ import annotations
+
+import contextlib
+import glob
+import time
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
+
+from csdw_core.constants import ACTION, OBS_ENV_STATE, OBS_STATE
+from csdw_core.errors import IngestError
+from csdw_core.ingest import errors as E
+from csdw_core.ingest.align import AlignedEpisode, build_episodes
+from csdw_core.ingest.errors import McapIngestError
+from csdw_core.ingest.mcap_source import iter_frame_images, read_recording
+from csdw_core.ingest.report import EpisodeEntry, IngestReport, SourceFile
+from csdw_core.ingest.topic_map import TopicMap, load_topic_map
+from csdw_core.ingest.writer import DatasetSink, episode_features, iter_frames
+from csdw_core.io.atomic import atomic_dir
+
+DEFAULT_TASK = "teleoperated demonstration"
+
+
+def resolve_inputs(inputs: Iterable[str | Path]) -> list[Path]:
+    """Files, directories (their ``*.mcap``) and globs -> sorted unique MCAP paths.
+
+    Raises:
+        IngestError: an input matches nothing, or nothing is left.
+    """
+    out: list[Path] = []
+    for item in inputs:
+        p = Path(item)
+        if p.is_dir():
+            found = sorted(p.glob("*.mcap"))
+        elif p.is_file():
+            found = [p]
+        elif glob.has_magic(str(item)):
+            found = sorted(Path(g) for g in glob.glob(str(item)) if Path(g).is_file())
+        else:
+            found = []
+        if not found:
+            raise McapIngestError(
+                f"input {item} matches no MCAP file", kind=E.NO_INPUT, file=str(item)
+            )
+        out.extend(found)
+    unique = sorted({f.resolve() for f in out})
+    if not unique:
+        raise McapIngestError("no input files given", kind=E.NO_INPUT)
+    return unique
+
+
+def _task_of(metadata: dict[str, dict[str, str]], task: str | None) -> str:
+    if task:
+        return task
+    ep = metadata.get("episode", {})
+    return ep.get("task_text") or ep.get("task") or DEFAULT_TASK
+
+
+def _features(ep: AlignedEpisode, rec_images: dict, topic_map: TopicMap, use_videos: bool):
+    extras = {
+        n: (topic_map.extras[n].dtype, int(v.shape[1]), ep.extra_names.get(n))
+        for n, v in ep.extras.items()
+    }
+    return episode_features(
+        ep.action_names,
+        ep.state_names,
+        ep.env_names,
+        extras,
+        {cam: im.shape for cam, im in rec_images.items()},
+        use_videos=use_videos,
+    )
+
+
+def _rejected(src: str, exc: IngestError, segment: int = 0) -> EpisodeEntry:
+    return EpisodeEntry(
+        source=src,
+        segment=segment,
+        status="rejected",
+        kind=getattr(exc, "kind", None),
+        reason=str(exc),
+        topic=exc.field,
+        time_s=getattr(exc, "time_s", None),
+    )
+
+
+@contextlib.contextmanager
+def _progress(enabled: bool) -> Iterator[Progress | None]:
+    if not enabled:
+        yield None
+        return
+    bar = Progress(
+        TextColumn("[bold]ingest[/] {task.description}"),
+        BarColumn(),
+        DownloadColumn(),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+        transient=False,
+    )
+    with bar:
+        yield bar
+
+
+def ingest_mcap(
+    inputs: Iterable[str | Path],
+    topic_map: TopicMap | str | Path,
+    out: str | Path,
+    fps: int,
+    task: str | None = None,
+    skip_bad: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+    use_videos: bool = False,
+) -> IngestReport:
+    """Ingest MCAP recordings into one LeRobot v3 dataset at ``out``.
+
+    One file is one episode unless the map's ``split`` cuts it. Without
+    ``skip_bad`` the first bad file raises and nothing is written; with it, bad
+    files (or segments) are listed as rejected in the report and the rest is
+    written. The dataset appears atomically; an existing ``out`` is refused
+    unless ``overwrite``.
+
+    Args:
+        inputs: MCAP files, directories or globs.
+        topic_map: a :class:`TopicMap` or the path of its YAML/JSON.
+        out: dataset root to create.
+        fps: frame rate of the output grid.
+        task: task text for every episode (default: the file's ``episode``
+            metadata ``task_text``).
+        skip_bad: ingest the good files and report the bad ones.
+        overwrite: replace an existing dataset at ``out``.
+        progress: show a rich progress bar on stderr.
+        use_videos: store cameras as MP4 videos instead of PNG images.
+
+    Returns:
+        The :class:`IngestReport` (also stored in ``meta/csdw_ingest.json``).
+
+    Raises:
+        McapIngestError: a bad file (without ``skip_bad``), or no episode at all.
+        OutputExistsError: ``out`` exists and ``overwrite`` is False.
+    """
+    started = time.perf_counter()
+    if not isinstance(fps, int) or isinstance(fps, bool) or fps <= 0:
+        raise IngestError(f"fps must be a positive integer, got {fps!r}", field="fps")
+    tmap = topic_map if isinstance(topic_map, TopicMap) else load_topic_map(topic_map)
+    files = resolve_inputs(inputs)
+    out = Path(out)
+    report = IngestReport(source_kind="mcap", output=str(out), fps=fps)
+    total = sum(f.stat().st_size for f in files)
+    with atomic_dir(out, overwrite=overwrite) as tmp, _progress(progress) as bar:
+        sink = DatasetSink(tmp, fps, use_videos=use_videos, robot_type=tmap.robot_type)
+        job = bar.add_task(f"{len(files)} files", total=total) if bar is not None else None
+
+        def advance(n: int) -> None:
+            if bar is not None:
+                bar.update(job, advance=n)
+
+        for path in files:
+            if bar is not None:
+                bar.update(job, description=path.name)
+            done_before = path.stat().st_size
+            try:
+                rec = read_recording(path, tmap, on_bytes=advance)
+                report.sources.append(
+                    SourceFile(
+                        name=path.name, path=str(path), sha256=rec.sha256, size_bytes=rec.size_bytes
+                    )
+                )
+                report.num_messages += rec.num_messages
+                episodes = build_episodes(rec, tmap, fps)
+            except McapIngestError as exc:
+                if not skip_bad:
+                    raise
+                report.sources.append(
+                    SourceFile(name=path.name, path=str(path), size_bytes=done_before)
+                )
+                report.episodes.append(_rejected(path.name, exc))
+                continue
+            finally:
+                if bar is not None:
+                    bar.update(
+                        job, completed=sum(f.stat().st_size for f in files[: files.index(path) + 1])
+                    )
+            ep_task = _task_of(rec.metadata, task)
+            for ep in episodes:
+                feats = _features(ep, rec.images, tmap, use_videos)
+                arrays = {ACTION: ep.action, OBS_STATE: ep.state, **ep.extras}
+                dtypes = {ACTION: "float32", OBS_STATE: "float32"}
+                dtypes.update({n: tmap.extras[n].dtype for n in ep.extras})
+                if ep.environment_state is not None:
+                    arrays[OBS_ENV_STATE] = ep.environment_state
+                    dtypes[OBS_ENV_STATE] = "float32"
+                images = iter_frame_images(path, tmap, ep.image_picks) if ep.image_picks else None
+                try:
+                    index = sink.write_episode(
+                        feats,
+                        iter_frames(arrays, dtypes, images),
+                        ep_task,
+                        file=path,
+                        episode=ep.segment,
+                    )
+                except McapIngestError as exc:
+                    if not skip_bad:
+                        raise
+                    report.episodes.append(_rejected(path.name, exc, ep.segment))
+                    continue
+                report.episodes.append(
+                    EpisodeEntry(
+                        source=path.name,
+                        segment=ep.segment,
+                        status="kept",
+                        episode_index=index,
+                        num_frames=ep.num_frames,
+                        duration_s=ep.duration_s,
+                        task=ep_task,
+                    )
+                )
+        if not report.kept:
+            raise McapIngestError(
+                f"no episode could be ingested from {len(files)} file(s); "
+                + "; ".join(e.reason or "" for e in report.rejected[:3]),
+                kind=E.EMPTY_EPISODE,
+                file=files[0] if len(files) == 1 else None,
+            )
+        report.seconds = time.perf_counter() - started
+        meta = {
+            "source_kind": "mcap",
+            "sources": [s.model_dump(mode="json") for s in report.sources],
+            "topic_map": tmap.model_dump(mode="json"),
+            "grippers": list(tmap.grippers),
+            "fps": fps,
+        }
+        sink.finalize(meta, report)
+    return report
