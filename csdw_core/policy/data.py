@@ -41,6 +41,7 @@ from csdw_core.constants import (
     SETTINGS,
 )
 from csdw_core.errors import ConfigError, DatasetError
+from csdw_core.io.weights_io import LabelTable
 from csdw_core.policy.modeling import ACTION_IS_PAD, ACTION_WEIGHT, NormStats
 
 TARGET_COLUMN = {
@@ -158,22 +159,60 @@ class TrainingSet:
         return batch
 
 
-def _as_frame(obj: pd.DataFrame | str | Path, kind: str) -> tuple[pd.DataFrame, Path | None]:
-    """A labels/weights table from a DataFrame or a parquet path (through weights_io when present)."""
-    if isinstance(obj, pd.DataFrame):
-        return obj, None
-    path = Path(obj)
-    if not path.exists():
-        raise DatasetError(f"{kind} file {path} does not exist", file=path)
-    try:
-        from csdw_core.io import weights_io
+def _label_lookup(
+    labels: LabelTable | pd.DataFrame | str | Path, column: str, setting: str
+) -> tuple[pd.Index, np.ndarray, Path | None]:
+    """``(index, (N, D_u) targets of column, file)`` from a LabelTable, a DataFrame or labels.parquet."""
+    file = None
+    if isinstance(labels, (str, Path)):
+        file = Path(labels)
+        if not file.exists():
+            raise DatasetError(f"labels file {file} does not exist", file=file)
+        from csdw_core.io.weights_io import read_labels
 
-        reader = getattr(weights_io, "read_labels" if kind == "labels" else "read_weights")
-        out = reader(path)
-    except ImportError:  # the shared reader is not there: read the parquet directly
-        out = pd.read_parquet(path)
-    frame = out[0] if isinstance(out, tuple) else out
-    return frame, path
+        labels = read_labels(file)
+    if isinstance(labels, pd.DataFrame):
+        for col in (INDEX, column):
+            if col not in labels.columns:
+                raise DatasetError(
+                    f"labels lack column {col!r} (needed by setting {setting!r})", field=col
+                )
+        index = labels[INDEX].to_numpy(dtype=np.int64)
+        targets = _stack_column(labels, column, file)
+    else:
+        if column not in labels.targets:
+            raise DatasetError(
+                f"labels lack target {column!r} (needed by setting {setting!r})",
+                file=file,
+                field=column,
+            )
+        index = np.asarray(labels.index, dtype=np.int64)
+        targets = np.asarray(labels.targets[column], dtype=np.float32)
+    pidx = pd.Index(index)
+    if not pidx.is_unique:
+        raise DatasetError("labels hold duplicate frame indices", file=file, field=INDEX)
+    return pidx, targets, file
+
+
+def _weight_lookup(weights: pd.DataFrame | str | Path) -> tuple[pd.Series, Path | None]:
+    """Frame weight ``w`` keyed by ``index`` from a DataFrame or weights.parquet."""
+    file = None
+    if isinstance(weights, (str, Path)):
+        file = Path(weights)
+        if not file.exists():
+            raise DatasetError(f"weights file {file} does not exist", file=file)
+        from csdw_core.io.weights_io import read_weights
+
+        weights = read_weights(file)[0]
+    for col in (INDEX, "weight"):
+        if col not in weights.columns:
+            raise DatasetError(f"weights lack column {col!r}", file=file, field=col)
+    series = pd.Series(
+        weights["weight"].to_numpy(dtype=np.float64), index=weights[INDEX].to_numpy(dtype=np.int64)
+    )
+    if not series.index.is_unique:
+        raise DatasetError("weights hold duplicate frame indices", file=file, field=INDEX)
+    return series, file
 
 
 def _stack_column(frame: pd.DataFrame, column: str, file: Path | None) -> np.ndarray:
@@ -190,7 +229,7 @@ def _stack_column(frame: pd.DataFrame, column: str, file: Path | None) -> np.nda
 
 def build_training_set(
     observations: Iterable[tuple[int, dict[str, np.ndarray]]],
-    labels: pd.DataFrame | str | Path,
+    labels: LabelTable | pd.DataFrame | str | Path,
     weights: pd.DataFrame | str | Path | None,
     setting: str,
     chunk_size: int,
@@ -202,7 +241,8 @@ def build_training_set(
     Args:
         observations: ``(episode_index, {key: (T, D), 'index': (T,), 'frame_index': (T,)})``
             per episode (what :func:`csdw_core.io.lerobot_io.iter_episode_frames` yields).
-        labels: labels table (``index`` + ``action.command``/``action.state``/``action.hybrid``).
+        labels: labels (:class:`LabelTable`, labels.parquet, or a DataFrame with ``index`` and
+            list columns ``action.command``/``action.state``/``action.hybrid``).
         weights: weights table (``index``, ``weight``); required for ``csdw`` only.
         setting: one of ``SETTINGS``.
         chunk_size: ``H``.
@@ -211,30 +251,14 @@ def build_training_set(
     """
     if setting not in SETTINGS:
         raise ConfigError(f"setting must be one of {SETTINGS}, got {setting!r}", field="setting")
-    lab, lab_file = _as_frame(labels, "labels")
     column = TARGET_COLUMN[setting]
-    for col in (INDEX, column):
-        if col not in lab.columns:
-            raise DatasetError(
-                f"labels lack column {col!r} (needed by setting {setting!r})",
-                file=lab_file,
-                field=col,
-            )
-    lab = lab.set_index(INDEX)
-    if not lab.index.is_unique:
-        raise DatasetError("labels hold duplicate frame indices", file=lab_file, field=INDEX)
+    lab_index, lab_targets, lab_file = _label_lookup(labels, column, setting)
     wt = None
     wt_file = None
     if setting == "csdw":
         if weights is None:
             raise ConfigError("setting 'csdw' needs the weights (weights.parquet)", field="weights")
-        wt, wt_file = _as_frame(weights, "weights")
-        for col in (INDEX, "weight"):
-            if col not in wt.columns:
-                raise DatasetError(f"weights lack column {col!r}", file=wt_file, field=col)
-        wt = wt.set_index(INDEX)["weight"]
-        if not wt.index.is_unique:
-            raise DatasetError("weights hold duplicate frame indices", file=wt_file, field=INDEX)
+        wt, wt_file = _weight_lookup(weights)
     wanted = None if episodes is None else set(int(e) for e in episodes)
 
     cols: dict[str, list[np.ndarray]] = {"ep": [], "index": [], "frame": [], "target": [], "w": []}
@@ -247,8 +271,8 @@ def build_training_set(
         t = len(idx)
         if t == 0:
             raise DatasetError("empty episode", episode=ep, field=INDEX)
-        rows = lab.reindex(idx)
-        missing = rows[column].isna().to_numpy()
+        pos = lab_index.get_indexer(idx)
+        missing = pos < 0
         if missing.any():
             raise DatasetError(
                 f"labels miss {int(missing.sum())} of {t} frames (first index {idx[missing][0]})",
@@ -256,7 +280,7 @@ def build_training_set(
                 episode=ep,
                 field=column,
             )
-        target = _stack_column(rows, column, lab_file)
+        target = lab_targets[pos]
         if not np.isfinite(target).all():
             raise DatasetError("non-finite target values", file=lab_file, episode=ep, field=column)
         if wt is not None:

@@ -137,7 +137,7 @@ def test_weights_receive_no_gradient():
 
 
 def test_settings_pick_their_targets(synth):
-    obs, lab, w = synth
+    obs, lab, _w = synth
     for setting, col in [
         ("state", "action.state"),
         ("command", "action.command"),

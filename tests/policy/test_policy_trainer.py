@@ -173,7 +173,7 @@ def test_learning_rate_schedule():
 
 
 def test_training_reduces_the_flow_matching_loss(synth, tmp_path):
-    obs, lab, w = synth
+    obs, lab, _w = synth
     ts = build_training_set(obs, lab, None, "command", H)
     r = fit(
         ts, tmp_path / "r", _cfg(steps=150, batch_size=32, lr=3e-3, log_every=10), progress=False
