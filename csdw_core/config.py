@@ -108,11 +108,6 @@ class CsdwConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> CsdwConfig:
-        if self.range_lo_percentile >= self.range_hi_percentile:
-            raise ValueError(
-                "range_lo_percentile must be below range_hi_percentile "
-                f"({self.range_lo_percentile} >= {self.range_hi_percentile})"
-            )
         if any(w < 0 for w in self.profile_weights):
             raise ValueError(f"profile_weights must be >= 0, got {self.profile_weights}")
         return self

@@ -106,7 +106,7 @@ def _window(x: np.ndarray, t: int, width: int) -> list[float]:
 def oracle_frames(command: np.ndarray, state: np.ndarray, calib: Calibration, cfg: CsdwConfig):
     """Per-frame dict of ``X, E, r, C_r, C_l, C_e, score, weight`` lists (all literal loops)."""
     u, s = oracle_streams(command, state, calib)
-    t_len, num_ch = u.shape
+    t_len = u.shape[0]
     act = [j for j, ch in enumerate(calib.channels) if ch.active]
     Xt, Et, rt = [], [], []
     for t in range(t_len):
