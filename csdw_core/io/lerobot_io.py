@@ -303,7 +303,7 @@ def _check_finite(arr: np.ndarray, *, file: Path, episode: int, key: str, names:
         frame, coord = (int(i) for i in np.argwhere(bad)[0])
         name = names[coord] if coord < len(names) else str(coord)
         raise DatasetError(
-            f"{key}[{name}] is {arr[frame, coord]} at frame {frame} "
+            f"{key} coordinate {name!r} is {arr[frame, coord]} at frame {frame} "
             f"({int(bad.sum())} non-finite values in this episode)",
             file=file,
             episode=episode,

@@ -159,7 +159,7 @@ def test_nan_and_inf_name_episode_and_field(tmp_path):
     eps[1]["observation.state"][3, 2] = 0.5
     eps[0]["action"][2, 0] = np.inf
     root = make_lerobot_dataset(tmp_path / "ds_inf", eps, names={"action": NAMES})
-    with pytest.raises(DatasetError, match=r"action\[left_waist\] is inf") as err:
+    with pytest.raises(DatasetError, match="action coordinate 'left_waist' is inf") as err:
         list(iter_episode_frames(root, ["action"]))
     assert err.value.episode == 0
 
