@@ -25,6 +25,9 @@ from csdw_core.ingest.errors import McapIngestError
 from csdw_core.ingest.topic_map import TopicMap
 
 NS = 1_000_000_000
+TOLERANCE_NS = 100_000
+"""Timing tolerance (0.1 ms, LeRobot's ``tolerance_s``): a message this close after a frame
+time counts as at the frame, so clocks rounded differently do not shift commands by a frame."""
 POSE_NAMES = ("x", "y", "z", "qw", "qx", "qy", "qz")
 """Order of one pose's 7 values in ``observation.environment_state``."""
 
@@ -82,28 +85,31 @@ class McapRecording:
     """Messages of mapped topics decoded."""
 
 
-def frame_grid(t_start_ns: int, t_end_ns: int, fps: int) -> np.ndarray:
-    """``(T,)`` int64 frame times ``t_start + round(k * 1e9 / fps)`` that are ``<= t_end``."""
+def frame_grid(t_start_ns: int, t_end_ns: int, fps: int, tol_ns: int = TOLERANCE_NS) -> np.ndarray:
+    """``(T,)`` int64 frame times ``t_start + round(k * 1e9 / fps)`` that are ``<= t_end + tol_ns``."""
     if fps <= 0:
         raise ValueError(f"fps must be positive, got {fps}")
     if t_end_ns < t_start_ns:
         return np.empty(0, dtype=np.int64)
-    n = (int(t_end_ns) - int(t_start_ns)) * int(fps) // NS + 1
+    n = (int(t_end_ns) + int(tol_ns) - int(t_start_ns)) * int(fps) // NS + 1
     k = np.arange(n, dtype=np.int64)
     return int(t_start_ns) + (k * NS + fps // 2) // fps
 
 
-def sample_and_hold(times: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray:
-    """``(T, D)``: for each grid time the last value issued at or before it.
+def sample_and_hold(
+    times: np.ndarray, values: np.ndarray, grid: np.ndarray, tol_ns: int = TOLERANCE_NS
+) -> np.ndarray:
+    """``(T, D)``: for each grid time the last value issued at or before it (within ``tol_ns``).
 
     Args:
         times: ``(N,)`` increasing message times.
         values: ``(N, D)`` message values.
         grid: ``(T,)`` frame times.
+        tol_ns: a message up to this much after a frame time counts as at it.
 
     Grid times before the first message take the first value (back-fill).
     """
-    idx = np.searchsorted(times, grid, side="right") - 1
+    idx = np.searchsorted(times, grid + tol_ns, side="right") - 1
     return values[np.clip(idx, 0, len(times) - 1)]
 
 

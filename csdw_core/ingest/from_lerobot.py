@@ -135,9 +135,8 @@ def ingest_lerobot(
     )
     keys = [command_key, state_key, *extra_keys]
     task_keys = ["task_index"] if "task_index" in info.features else []
-    with atomic_dir(out, overwrite=overwrite) as tmp, bar:
+    with atomic_dir(out, overwrite=overwrite) as tmp, DatasetSink(tmp, fps) as sink, bar:
         job = bar.add_task(Path(src_root).name, total=info.num_episodes)
-        sink = DatasetSink(tmp, fps)
         for ep, arrays in iter_episode_frames(info, keys + task_keys):
             task = "teleoperated demonstration"
             if task_keys:

@@ -150,8 +150,11 @@ def ingest_mcap(
     out = Path(out)
     report = IngestReport(source_kind="mcap", output=str(out), fps=fps)
     total = sum(f.stat().st_size for f in files)
-    with atomic_dir(out, overwrite=overwrite) as tmp, _progress(progress) as bar:
-        sink = DatasetSink(tmp, fps, use_videos=use_videos, robot_type=tmap.robot_type)
+    with (
+        atomic_dir(out, overwrite=overwrite) as tmp,
+        DatasetSink(tmp, fps, use_videos=use_videos, robot_type=tmap.robot_type) as sink,
+        _progress(progress) as bar,
+    ):
         job = bar.add_task(f"{len(files)} files", total=total) if bar is not None else None
 
         def advance(n: int) -> None:

@@ -75,6 +75,29 @@ class DatasetSink:
         self.num_episodes = 0
         self.num_frames = 0
 
+    def __enter__(self) -> DatasetSink:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            self.abort()
+
+    def abort(self) -> None:
+        """Close lerobot's writer after a failure, so nothing writes into the root afterwards.
+
+        (lerobot's writer finalizes itself when garbage-collected, which would
+        recreate files in a root ``atomic_dir`` has already removed.)
+        """
+        ds, self.dataset = self.dataset, None
+        if ds is None:
+            return
+        try:
+            if ds.has_pending_frames():
+                ds.clear_episode_buffer()
+            ds.finalize()
+        except Exception:  # the failure being handled matters more than a close error
+            pass
+
     def check(
         self, features: dict[str, dict[str, Any]], *, file: str | Path, episode: int | None = None
     ) -> None:
