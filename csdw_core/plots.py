@@ -166,8 +166,7 @@ def plot_hybrid_timeline(
         g = groups[e]
         grid[row, g[FRAME_INDEX].to_numpy(dtype=int)] = g["hybrid"].to_numpy(dtype=float)
     fig, ax = plt.subplots(figsize=(10, 0.3 * len(eps) + 1.2))
-    cmap = ListedColormap(["#b0b0b0", WEIGHT_COLOR])
-    cmap.set_bad("white")
+    cmap = ListedColormap(["#b0b0b0", WEIGHT_COLOR]).with_extremes(bad="white")
     ax.imshow(
         np.ma.masked_invalid(grid), aspect="auto", cmap=cmap, vmin=0, vmax=1, interpolation="none"
     )
