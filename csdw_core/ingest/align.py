@@ -113,8 +113,13 @@ def sample_and_hold(
     return values[np.clip(idx, 0, len(times) - 1)]
 
 
-def interpolate_linear(times: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray:
-    """``(T, D)`` values linearly interpolated at the grid times (held constant past the ends)."""
+def interpolate_linear(
+    times: np.ndarray, values: np.ndarray, grid: np.ndarray, tol_ns: int = TOLERANCE_NS
+) -> np.ndarray:
+    """``(T, D)`` values linearly interpolated at the grid times (held constant past the ends).
+
+    A grid time within ``tol_ns`` of a message takes that message's value exactly.
+    """
     n = len(times)
     if n == 1:
         return np.repeat(values[:1], len(grid), axis=0)
@@ -122,7 +127,10 @@ def interpolate_linear(times: np.ndarray, values: np.ndarray, grid: np.ndarray) 
     lo = hi - 1
     t0 = times[lo].astype(np.float64)
     dt = (times[hi] - times[lo]).astype(np.float64)
-    w = np.clip((grid - t0) / dt, 0.0, 1.0)[:, None]
+    w = np.clip((grid - t0) / dt, 0.0, 1.0)
+    w[np.abs(grid - times[lo]) <= tol_ns] = 0.0
+    w[np.abs(times[hi] - grid) <= tol_ns] = 1.0
+    w = w[:, None]
     return values[lo] * (1.0 - w) + values[hi] * w
 
 

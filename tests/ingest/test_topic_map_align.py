@@ -108,7 +108,7 @@ def test_sample_and_hold_takes_last_command_at_or_before():
     np.testing.assert_array_equal(held[:, 0], [1, 1, 2, 2, 3, 3])
     # a command stamped just after the frame (other rounding) counts as at the frame
     np.testing.assert_array_equal(
-        sample_and_hold(times, values, grid - 1, tol_ns=2)[:, 0], [1, 1, 2, 2, 3, 3]
+        sample_and_hold(times, values, grid - 1, tol_ns=1)[:, 0], [1, 1, 2, 2, 3, 3]
     )
 
 
