@@ -116,7 +116,7 @@ def test_linear_interpolation_of_states():
     times = np.array([0, 10, 30])
     values = np.array([[0.0, 1.0], [10.0, 1.0], [30.0, -1.0]])
     grid = np.array([0, 5, 10, 20, 30, 40])
-    out = interpolate_linear(times, values, grid)
+    out = interpolate_linear(times, values, grid, tol_ns=0)
     np.testing.assert_allclose(out[:, 0], [0, 5, 10, 20, 30, 30])
     np.testing.assert_allclose(out[:, 1], [1, 1, 1, 0, -1, -1])
 
