@@ -98,101 +98,117 @@ def _clip01(x: np.ndarray) -> np.ndarray:
 def channel_scores_arrays(
     u: np.ndarray, s: np.ndarray, arrays: ChannelArrays, cfg: CsdwConfig
 ) -> ChannelScores:
-    """:func:`channel_scores` on calibrated ``u, s`` (each ``(T, J)``)."""
+    """:func:`channel_scores` on calibrated ``u, s`` (each ``(T, J)``).
+
+    Vectorised over the scored ``(t, j)`` entries only: channels are grouped by
+    response time ``k_j`` (so every entry of a group shares its windows ``R`` and
+    ``L``), the scored entries of a group are gathered in frame order, and for
+    each offset ``o`` the entries whose window still fits before the episode end
+    are a prefix of that order. Unscored entries stay 0 in every returned array.
+    """
     t_len, num_ch = u.shape
-    k = arrays.k  # (J,)
-    nu = arrays.nu
     e = u - s
     abs_e = np.abs(e)
     avail = (t_len - 1 - np.arange(t_len))[:, None]  # (T, 1) offsets left before the end
-    scored = arrays.active & (abs_e > nu)
-    if cfg.episode_end == "unscored":
-        scored &= avail >= k
-    else:
-        scored &= avail >= 1
-    with np.errstate(divide="ignore"):
-        inv_e = np.where(scored, 1.0 / np.where(scored, e, 1.0), 0.0)
-    k_eff = np.minimum(k, avail)  # (T, J)
-    m_k = cfg.m * k
-    o_max = int(min(m_k.max(initial=1), t_len - 1))
-
-    sum_cR = np.zeros((t_len, num_ch))
-    rho_k = np.zeros((t_len, num_ch))
-    max_crho = np.zeros((t_len, num_ch))
-    sum_crho = np.zeros((t_len, num_ch))
-    sum_cL = np.zeros((t_len, num_ch))
-    max_rho = np.zeros((t_len, num_ch))
-    sum_rho = np.zeros((t_len, num_ch))
-    sum_h = np.zeros((t_len, num_ch))
-    rho = np.empty((t_len, num_ch))
-    c = np.empty((t_len, num_ch))
-    tmp = np.empty((t_len, num_ch))
+    scored = arrays.active & (abs_e > arrays.nu)
+    scored &= avail >= (arrays.k if cfg.episode_end == "unscored" else 1)
+    out = {name: np.zeros((t_len, num_ch)) for name in _CHANNEL_FIELDS}
+    u_flat, s_flat, e_flat = u.ravel(), s.ravel(), e.ravel()
     cut = cfg.episode_end == "cut"
-    for o in range(1, o_max + 1):
-        n = t_len - o
-        ie = inv_e[:n]
-        rh, cc, tp = rho[:n], c[:n], tmp[:n]
-        np.subtract(s[o:], s[:n], out=rh)
-        np.multiply(rh, ie, out=rh)
-        _clip01(rh)  # rho(o)
-        np.subtract(u[o:], u[:n], out=cc)
-        np.multiply(cc, ie, out=cc)
-        np.add(cc, 1.0, out=cc)
-        _clip01(cc)  # c(o)
-        in_r = o <= k
-        if in_r.all():
-            sum_cR[:n] += cc
-        elif in_r.any():
-            sum_cR[:n] += cc * in_r
-        at_k = k == o
-        if at_k.any():
-            rho_k[:n, at_k] = rh[:, at_k]
-        if cut:
-            short = k > o  # frame t = T-1-o sees o as its last offset
-            if short.any():
-                rho_k[n - 1, short] = rh[n - 1, short]
-        in_l = (o >= k) & (o <= m_k)
-        if not in_l.any():
+    for kk in np.unique(arrays.k[arrays.active]):
+        kk = int(kk)
+        cols = np.flatnonzero(arrays.active & (arrays.k == kk))
+        t_sc, c_sc = np.nonzero(scored[:, cols])  # row-major: sorted by frame
+        if t_sc.size == 0:
             continue
-        np.multiply(cc, rh, out=tp)  # c * rho
-        if not in_l.all():
-            w = in_l.astype(np.float64)
-            tp *= w
-            cc = cc * w
-            rh = rh * w
-        np.maximum(max_crho[:n], tp, out=max_crho[:n])
-        sum_crho[:n] += tp
-        sum_cL[:n] += cc
-        np.maximum(max_rho[:n], rh, out=max_rho[:n])
-        sum_rho[:n] += rh
-        np.multiply(e[o:], ie, out=tp)
-        _clip01(tp)
-        if not in_l.all():
-            tp *= w
-        sum_h[:n] += tp
-
-    cnt_r = np.maximum(k_eff, 1)
-    cnt_l = np.clip(np.minimum(m_k, avail) - k + 1, 0, None)  # (T, J)
-    c_R = sum_cR / cnt_r
-    with np.errstate(divide="ignore", invalid="ignore"):
-        g = _clip01((abs_e - nu) / arrays.gap_scale)
+        j_sc = cols[c_sc]
+        f = t_sc * num_ch + j_sc
+        n_sc = f.size
+        e0 = e_flat[f]
+        ie = 1.0 / e0
+        a_e = np.abs(e0)
+        nu = arrays.nu[j_sc]
+        # c(o) = u_{t+o}/e + (1 - u_t/e), rho(o) = s_{t+o}/e - s_t/e; unclipped, their
+        # difference is e_{t+o}/e (paper eq. 3), the ratio averaged into h
+        c_off = 1.0 - u_flat[f] * ie
+        s_off = s_flat[f] * ie
+        # prefix[o] = number of entries with t + o <= T - 1
+        o_max = cfg.m * kk
+        prefix = np.searchsorted(t_sc, t_len - 1 - np.arange(o_max + 2), side="right")
+        sum_cR = np.zeros(n_sc)
+        rho_k = np.zeros(n_sc)
+        max_crho = np.zeros(n_sc)
+        sum_crho = np.zeros(n_sc)
+        sum_cL = np.zeros(n_sc)
+        max_rho = np.zeros(n_sc)
+        sum_rho = np.zeros(n_sc)
+        sum_h = np.zeros(n_sc)
+        rho = np.empty(n_sc)
+        c = np.empty(n_sc)
+        tmp = np.empty(n_sc)
+        fo_buf = np.empty(n_sc, dtype=f.dtype)
+        for o in range(1, o_max + 1):
+            p = int(prefix[o])
+            if p == 0:
+                break
+            fo = np.add(f[:p], o * num_ch, out=fo_buf[:p])
+            ie_p = ie[:p]
+            rh, cc, tp = rho[:p], c[:p], tmp[:p]
+            np.take(s_flat, fo, out=rh)
+            np.multiply(rh, ie_p, out=rh)
+            np.subtract(rh, s_off[:p], out=rh)
+            np.take(u_flat, fo, out=cc)
+            np.multiply(cc, ie_p, out=cc)
+            np.add(cc, c_off[:p], out=cc)
+            in_l = o >= kk
+            if in_l:
+                np.subtract(cc, rh, out=tp)  # e_{t+o} / e_t
+                sum_h[:p] += np.clip(tp, 0.0, 1.0, out=tp)
+            np.clip(rh, 0.0, 1.0, out=rh)  # rho(o)
+            np.clip(cc, 0.0, 1.0, out=cc)  # c(o)
+            if o <= kk:
+                sum_cR[:p] += cc
+                if o == kk:
+                    rho_k[:p] = rh
+                elif cut:  # entries with exactly o offsets left end their interval at o
+                    q = int(prefix[o + 1])
+                    rho_k[q:p] = rh[q:p]
+            if not in_l:
+                continue
+            np.multiply(cc, rh, out=tp)  # c * rho
+            np.maximum(max_crho[:p], tp, out=max_crho[:p])
+            sum_crho[:p] += tp
+            sum_cL[:p] += cc
+            np.maximum(max_rho[:p], rh, out=max_rho[:p])
+            sum_rho[:p] += rh
+        avail_sc = t_len - 1 - t_sc
+        k_eff = np.minimum(kk, avail_sc)
+        cnt_l = np.clip(np.minimum(o_max, avail_sc) - kk + 1, 0, None)
+        c_R = sum_cR / k_eff
+        g = _clip01((a_e - nu) / arrays.gap_scale[j_sc])
         if cfg.unresolved == "noise_aware":
-            U = _clip01(1.0 - rho_k - nu / np.where(abs_e > 0, abs_e, np.inf))
+            U = _clip01(1.0 - rho_k - nu / a_e)
         else:
             U = 1.0 - rho_k
-        x = rho_k * abs_e / (np.maximum(k_eff, 1) * arrays.v)
+        x = rho_k * a_e / (k_eff * arrays.v[j_sc])
         D = _clip01(1.0 - x) if cfg.rate_discount == "linear" else 1.0 / (1.0 + x * x)
-        X = np.where(scored, g * c_R * U * D, 0.0)
+        X = g * c_R * U * D
         has_l = cnt_l > 0
         safe_l = np.maximum(cnt_l, 1)
-        mean_crho = np.where(sum_cL > 0, sum_crho / np.where(sum_cL > 0, sum_cL, 1.0), 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mean_crho = np.where(sum_cL > 0, sum_crho / sum_cL, 0.0)
         p_st = np.where(has_l, np.sqrt(max_crho * mean_crho), 0.0)
         h = np.where(has_l, sum_h / safe_l, 0.0)
         E = X * (1.0 - (1.0 - p_st) * (1.0 - h))
         r = np.where(has_l, X * np.sqrt(max_rho * (sum_rho / safe_l)), 0.0)
-    return ChannelScores(
-        X=X, E=E, r=r, e=e, scored=scored, g=g, c_R=c_R, U=U, D=D, rho_k=rho_k, p_st=p_st, h=h
-    )
+        vals = {"X": X, "E": E, "r": r, "g": g, "c_R": c_R, "U": U, "D": D}
+        vals.update(rho_k=rho_k, p_st=p_st, h=h)
+        for name, v in vals.items():
+            out[name].ravel()[f] = v
+    return ChannelScores(e=e, scored=scored, **out)
+
+
+_CHANNEL_FIELDS = ("X", "E", "r", "g", "c_R", "U", "D", "rho_k", "p_st", "h")
 
 
 def channel_scores(ep: Episode, calib: Calibration, cfg: CsdwConfig) -> ChannelScores:
