@@ -17,6 +17,7 @@ Public API: :func:`run_demo` ``(task, seed, config=None) -> Demo``.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
@@ -27,7 +28,6 @@ import numpy as np
 from csdw_core.sim import mjcf
 from csdw_core.sim.config import COMMAND_HZ, SimConfig
 from csdw_core.sim.env import SIDES, CsdwSimEnv
-import itertools
 
 Script = Generator[None, None, None]
 DT = 1.0 / COMMAND_HZ
