@@ -34,6 +34,7 @@ def scored(tmp_path_factory):
     return root, cfg, calib, channels, table, eps
 
 
+@pytest.mark.slow  # the module fixture builds, calibrates and scores a dataset
 def test_score_dataset_matches_score_episode(scored):
     root, cfg, calib, _, table, _ = scored
     _, source = paired_episodes(root)
