@@ -152,9 +152,7 @@ def _median(values) -> float:
 @app.command("plot-episode")
 def plot_episode_cmd(
     dataset_root: DatasetRoot,
-    weights: Annotated[
-        Path, typer.Option("--weights", help="weights.parquet from `csdw score`.")
-    ],
+    weights: Annotated[Path, typer.Option("--weights", help="weights.parquet from `csdw score`.")],
     episode: Annotated[int, typer.Option("--episode", help="Episode index to draw.")],
     out: Annotated[Path, typer.Option("--out", help="Where to write the PNG.")],
     calibration: Annotated[

@@ -249,6 +249,7 @@ def test_help_on_every_command(command, capsys):
     assert "dataset_root" in text and "--out" in text and "--overwrite" in text
 
 
+@pytest.mark.slow  # two subprocesses start the real console script
 def test_version_and_errors_through_the_console_script(tmp_path):
     assert CSDW.exists(), CSDW
     version = subprocess.run([CSDW, "--version"], capture_output=True, text=True, timeout=120)
