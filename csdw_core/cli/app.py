@@ -6,6 +6,7 @@ import sys
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from csdw_core.errors import CsdwError
 
@@ -26,7 +27,7 @@ def run_app(argv: list[str] | None = None) -> int:
     try:
         app(args=argv, standalone_mode=False)
     except CsdwError as exc:
-        err_console.print(f"[bold red]error[/] ({type(exc).__name__}): {exc}")
+        err_console.print(f"[bold red]error[/] ({type(exc).__name__}): {escape(str(exc))}")
         return exc.exit_code
     except SystemExit as exc:  # typer/click exits (--help, usage errors)
         return int(exc.code or 0)

@@ -217,11 +217,6 @@ def test_bad_input_exits_2_and_writes_nothing(bad_datasets, case, tmp_path, caps
     assert list(tmp_path.iterdir()) == []  # no temp file left behind either
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="csdw_core/cli/app.py prints the error through rich markup, which swallows the "
-    "'[file=..., episode=..., field=...]' suffix as a style tag (fix: rich.markup.escape)",
-)
 def test_cli_error_names_file_episode_and_field(bad_datasets, tmp_path, capsys):
     root, extra, _ = bad_datasets["nan in a frame"]
     rc, _, err = _run(["calibrate", root, "--out", tmp_path / "c.json", *extra], capsys)
