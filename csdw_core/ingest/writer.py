@@ -13,6 +13,7 @@ ingest leaves nothing behind.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from collections.abc import Iterable, Iterator
@@ -51,6 +52,29 @@ def image_feature(shape: tuple[int, ...], use_videos: bool) -> dict[str, Any]:
         "shape": tuple(int(s) for s in shape),
         "names": ["height", "width", "channels"],
     }
+
+
+@contextlib.contextmanager
+def _no_image_embedding(features: dict[str, dict[str, Any]] | None) -> Iterator[None]:
+    """Skip lerobot's per-row image embedding while saving an episode that has no image feature.
+
+    lerobot 0.6.1's ``save_episode`` always runs ``io_utils.embed_images``, a
+    row-by-row ``datasets.map`` (about 2 ms per frame here) that only changes
+    ``image`` columns; without one it returns the same table. Skipping it there
+    makes the writer ~5x faster and the parquet identical. Scoped to the call,
+    restored afterwards; datasets with image features keep the original path.
+    """
+    if features is None or any(f["dtype"] == "image" for f in features.values()):
+        yield
+        return
+    from lerobot.datasets import dataset_writer
+
+    original = dataset_writer.embed_images
+    dataset_writer.embed_images = lambda dataset: dataset
+    try:
+        yield
+    finally:
+        dataset_writer.embed_images = original
 
 
 class DatasetSink:
@@ -168,7 +192,8 @@ class DatasetSink:
                 raise McapIngestError(
                     "empty episode: no frames", kind=E.EMPTY_EPISODE, file=file, episode=episode
                 )
-            ds.save_episode(parallel_encoding=False)
+            with _no_image_embedding(self.features):
+                ds.save_episode(parallel_encoding=False)
         except BaseException:
             if ds.has_pending_frames():
                 ds.clear_episode_buffer()
