@@ -111,7 +111,7 @@ class InsertionConfig(_Cfg):
     """Depth x_L (m) of the latch detent past the mouth."""
     seat_travel: float = Field(0.006, gt=0)
     """Travel d (m) from the detent to the seat: what a State target can ask for at most."""
-    latch_force: float = Field(13.0, gt=0)
+    latch_force: float = Field(8.0, gt=0)
     """Latch threshold F (N): the detent yields only to an axial push above it."""
     detent_stiffness: float = Field(5000.0, gt=0)
     """Stiffness (N/m) of the detent before it yields (its force saturates at latch_force)."""
@@ -123,7 +123,7 @@ class InsertionConfig(_Cfg):
     """Viscous damping (N s/m) of axial motion once engaged."""
     seat_tolerance: float = Field(0.001, gt=0)
     """Seated when the depth is within this (m) of the seat."""
-    overshoot: tuple[float, float] = (0.022, 0.032)
+    overshoot: tuple[float, float] = (0.03, 0.04)
     """Operator command overshoot c (m) beyond the seat, drawn uniformly per demo (min, max)."""
     overshoot_step: float = Field(0.008, ge=0)
     """Extra overshoot (m) the operator adds each time the latch does not engage in time."""
@@ -192,8 +192,13 @@ class SimConfig(_Cfg):
     """Gripper actuation and grasp detection."""
     cable: InsertionConfig = InsertionConfig()
     """Plug/socket engagement of cable insertion."""
-    connector: InsertionConfig = InsertionConfig(latch_force=8.0, overshoot=(0.03, 0.04))
-    """Connector-half engagement of connector mating (both arms in series: softer axis)."""
+    connector: InsertionConfig = InsertionConfig(latch_force=5.5, overshoot=(0.035, 0.045))
+    """Connector-half engagement of connector mating (both arms in series: softer axis).
+
+    Defaults sized from ``K_ax`` at the operator's insertion pose (about 350 N/m
+    for the right arm alone on cable insertion, about 235 N/m for both arms in
+    series here): ``K_ax d + friction < F < K_ax (d + c_min) - friction``.
+    """
     package: PackageConfig = PackageConfig()
     """The deformable package of package transfer."""
     operator: OperatorConfig = OperatorConfig()
@@ -210,6 +215,9 @@ class SimConfig(_Cfg):
         "package_transfer": 35.0,
     }
     """Episode time limit per task (s): ``truncated`` when reached."""
+    contact_force_threshold: float = Field(2.0, gt=0)
+    """Normal force (N) above which a held object's contact with the environment counts as
+    ``constrained_contact`` (an object resting on the table while grasped does not)."""
     demo_tail_s: float = Field(0.5, ge=0)
     """Recorded time (s) after the operator finishes a demonstration."""
 

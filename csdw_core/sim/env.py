@@ -541,11 +541,13 @@ class CsdwSimEnv(gym.Env):
             self.ins is not None and self.engaged and not self.latched and held_roots
         )
         touching = [set(), set()]
+        pressed = 0.0
         if d.ncon:
             geoms = d.contact.geom[: d.ncon]
             cat = self.geom_cat[geoms]
             roots = self.geom_root[geoms]
-            for (g1, g2), (c1, c2), (r1, r2) in zip(geoms, cat, roots, strict=True):
+            force = np.zeros(6)
+            for i, ((g1, g2), (c1, c2), (r1, r2)) in enumerate(zip(geoms, cat, roots, strict=True)):
                 if c1 == 4 or c2 == 4:
                     pad, obj = (g1, r2) if c1 == 4 else (g2, r1)
                     touching[self.pad_side[pad]].add(int(obj))
@@ -556,7 +558,9 @@ class CsdwSimEnv(gym.Env):
                 if (c1 == 2 and r1 in held_roots and (c2 == 1 or r2 != r1)) or (
                     c2 == 2 and r2 in held_roots and (c1 == 1 or r1 != r2)
                 ):
-                    constrained = True
+                    mujoco.mj_contactForce(self.model, d, i, force)
+                    pressed += abs(force[0])
+        constrained = constrained or pressed > self.config.contact_force_threshold
         grasping = False
         for si, side in enumerate(SIDES):
             held = self.held[side]
