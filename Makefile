@@ -50,6 +50,20 @@ format: $(STAMP)  ## apply ruff's formatting and fixes
 bench: $(STAMP)  ## run the benchmarks (figures go to BENCHMARKS.md by hand)
 	$(BIN)/python -m benchmarks
 
+run: $(STAMP)  ## the main job: the whole pipeline on a small simulated profile, embedded backends
+	$(BIN)/python -m flows.run --profile small --report-dir reports/latest
+
+serve: $(STAMP)  ## start Prefect + MLflow servers on 127.0.0.1 and serve csdw/full-pipeline
+	$(BIN)/python -m flows.services up --state .state/serve
+
+down:  ## stop what `make serve` started
+	$(BIN)/python -m flows.services down --state .state/serve
+
+reproduce-table1: $(STAMP)  ## Table 1 in simulation: PROFILE=quick (default, < 45 min) or full
+	$(BIN)/python -m flows.run --profile $(PROFILE) --report-dir reports/table1-$(PROFILE)
+	cp reports/table1-$(PROFILE)/table.md reports/table1.md
+	cp reports/table1-$(PROFILE)/table.csv reports/table1.csv
+
 schemas: $(STAMP)  ## regenerate schemas/*.json from the pydantic models
 	$(BIN)/python -m csdw_core.schemas_export schemas
 

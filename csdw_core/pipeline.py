@@ -88,7 +88,7 @@ class McapSource(_Model):
     """MCAP files, directories or globs."""
     topic_map: str
     """Path of the topic map (YAML or JSON)."""
-    fps: float = 30.0
+    fps: int = 30
     """Frame rate of the dataset grid."""
     task_text: str | None = None
     """Task instruction stored with every frame."""
@@ -136,7 +136,9 @@ class TrainingPlan(_Model):
     def _known_settings(cls, v: tuple[str, ...]) -> tuple[str, ...]:
         unknown = [s for s in v if s not in SETTINGS]
         if unknown or not v:
-            raise ValueError(f"settings must be a non-empty subset of {list(SETTINGS)}, got {list(v)}")
+            raise ValueError(
+                f"settings must be a non-empty subset of {list(SETTINGS)}, got {list(v)}"
+            )
         return v
 
     @pydantic.field_validator("steps")
@@ -358,11 +360,13 @@ def _relative(obj: Any, base: Path) -> Any:
         return {k: _relative(v, base) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
         return [_relative(v, base) for v in obj]
-    if isinstance(obj, Path):
-        try:
-            return "@/" + str(obj.relative_to(base))
-        except ValueError:
-            return str(obj)
+    if isinstance(obj, Path | str):
+        text, root = str(obj), str(base)
+        if text == root:
+            return "@/"
+        if text.startswith(root + "/"):
+            return "@/" + text[len(root) + 1 :]
+        return text
     return obj
 
 
@@ -372,7 +376,7 @@ def _absolute(obj: Any, base: Path) -> Any:
     if isinstance(obj, list):
         return [_absolute(v, base) for v in obj]
     if isinstance(obj, str) and obj.startswith("@/"):
-        return str(base / obj[2:])
+        return str(base / obj[2:]) if obj[2:] else str(base)
     return obj
 
 

@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from csdw_core.constants import SETTINGS, TASK_STAGES
+from csdw_core.evaluate import wilson_interval
 
 PAPER_TRIALS = {"cable_insertion": 35, "connector_mating": 30, "package_transfer": 30}
 """Real-robot trials per setting in the paper's Table 1."""
@@ -55,19 +56,6 @@ STAGE_TITLES = {
     "placement": "Placement",
 }
 SETTING_TITLES = {"state": "State", "command": "Command", "hybrid": "Hybrid", "csdw": "CSDW"}
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """95% Wilson score interval of a binomial proportion (``n == 0`` gives (0, 1))."""
-    if n < 0 or successes < 0 or successes > n:
-        raise ValueError(f"need 0 <= successes <= n, got successes={successes}, n={n}")
-    if n == 0:
-        return 0.0, 1.0
-    p = successes / n
-    denom = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 @dataclass(frozen=True)
@@ -228,7 +216,9 @@ def weight_localisation(weight: np.ndarray, contact: np.ndarray) -> dict[str, fl
     total = float(extra.sum())
     return {
         "auroc": auroc(weight, contact),
-        "extra_weight_share_in_contact": float(extra[contact].sum() / total) if total > 0 else float("nan"),
+        "extra_weight_share_in_contact": float(extra[contact].sum() / total)
+        if total > 0
+        else float("nan"),
         "contact_frame_share": float(contact.mean()) if contact.size else float("nan"),
         "frames": float(contact.size),
     }
@@ -256,14 +246,37 @@ def plot_gains(df: pd.DataFrame, tasks: Sequence[str], out: Path) -> Path:
             stage = TASK_STAGES[task][stage_idx]
             get = df.set_index(["setting", "task", "stage"])
             try:
-                diffs.append(100 * (get.loc[("command", task, stage), "rate"] - get.loc[("state", task, stage), "rate"]))
+                diffs.append(
+                    100
+                    * (
+                        get.loc[("command", task, stage), "rate"]
+                        - get.loc[("state", task, stage), "rate"]
+                    )
+                )
             except KeyError:
                 diffs.append(np.nan)
-            pc, ps = PAPER_TABLE1["command"][task][stage_idx], PAPER_TABLE1["state"][task][stage_idx]
+            pc, ps = (
+                PAPER_TABLE1["command"][task][stage_idx],
+                PAPER_TABLE1["state"][task][stage_idx],
+            )
             paper.append(pc - ps)
         label = "earlier stage" if stage_idx == 0 else "final stage"
-        axes[0].bar(x + (k - 0.5) * width, diffs, width, label=f"ours, {label}", color=["#b9a6d9", "#5b3a8e"][k])
-        axes[0].scatter(x + (k - 0.5) * width, paper, marker="_", s=300, color="k", zorder=3, label="paper" if k else None)
+        axes[0].bar(
+            x + (k - 0.5) * width,
+            diffs,
+            width,
+            label=f"ours, {label}",
+            color=["#b9a6d9", "#5b3a8e"][k],
+        )
+        axes[0].scatter(
+            x + (k - 0.5) * width,
+            paper,
+            marker="_",
+            s=300,
+            color="k",
+            zorder=3,
+            label="paper" if k else None,
+        )
     axes[0].axhline(0, color="k", lw=0.6)
     axes[0].set_xticks(x, [TASK_TITLES[t] for t in tasks])
     axes[0].set_ylabel("Command - State (pp)")

@@ -151,7 +151,9 @@ def up(state: Path, ports: Ports = Ports(), timeout: float = 120.0) -> dict[str,
         "state": str(state),
     }
     (state / "env.json").write_text(json.dumps(info, indent=2))
-    (state / "env.sh").write_text("".join(f"export {k}={v}\n" for k, v in info.items() if k != "state"))
+    (state / "env.sh").write_text(
+        "".join(f"export {k}={v}\n" for k, v in info.items() if k != "state")
+    )
     return info
 
 
@@ -191,8 +193,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.action == "up":
         info = up(args.state, Ports(args.prefect_port, args.mlflow_port))
-        print("Prefect UI:  http://127.0.0.1:%d" % args.prefect_port)
-        print("MLflow UI:   %s" % info["MLFLOW_TRACKING_URI"])
+        print(f"Prefect UI:  http://127.0.0.1:{args.prefect_port}")
+        print(f"MLflow UI:   {info['MLFLOW_TRACKING_URI']}")
         print("Deployment csdw/full-pipeline is being served. Run it with:")
         print(f"  source {args.state}/env.sh && prefect deployment run csdw/full-pipeline --watch")
         print(f"Logs and PIDs: {args.state}/   Stop with: make down")

@@ -40,13 +40,15 @@ def default_tracking_uri(root: Path = DEFAULT_ROOT) -> str:
     return f"sqlite:///{root / 'mlflow.db'}"
 
 
-def default_artifact_root(root: Path = DEFAULT_ROOT) -> str | None:
-    """Artifact root for experiments created against a local sqlite store."""
-    if os.environ.get("MLFLOW_TRACKING_URI") and not os.environ["MLFLOW_TRACKING_URI"].startswith(
-        "sqlite"
-    ):
-        return None  # a tracking server decides (mlflow-artifacts: or S3)
-    path = (root / "artifacts").resolve()
+def default_artifact_root(tracking_uri: str) -> str | None:
+    """Artifact root for experiments created against a local sqlite store.
+
+    ``sqlite:///dir/mlflow.db`` keeps artifacts in ``dir/artifacts``; a tracking
+    server (http, databricks, ...) decides for itself (mlflow-artifacts: or S3).
+    """
+    if not tracking_uri.startswith("sqlite:///"):
+        return None
+    path = (Path(tracking_uri.removeprefix("sqlite:///")).parent / "artifacts").resolve()
     path.mkdir(parents=True, exist_ok=True)
     return path.as_uri()
 
@@ -56,7 +58,9 @@ class Tracker:
 
     def __init__(self, tracking_uri: str | None = None, artifact_root: str | None = None) -> None:
         self.tracking_uri = tracking_uri or default_tracking_uri()
-        self.artifact_root = artifact_root if artifact_root is not None else default_artifact_root()
+        self.artifact_root = (
+            artifact_root if artifact_root is not None else default_artifact_root(self.tracking_uri)
+        )
         self.client = MlflowClient(tracking_uri=self.tracking_uri)
 
     # ----------------------------------------------------------- experiments

@@ -15,29 +15,7 @@ from csdw_core.report import (
     table1_frame,
     table1_markdown,
     weight_localisation,
-    wilson_interval,
 )
-
-
-@pytest.mark.parametrize(
-    ("k", "n", "lo", "hi"),
-    [
-        # Reference values (Wilson score interval, z = 1.96), e.g. Newcombe (1998) table I.
-        (81, 263, 0.2553, 0.3662),
-        (0, 10, 0.0, 0.2775),
-        (10, 10, 0.7225, 1.0),
-        (15, 148, 0.0624, 0.1605),
-    ],
-)
-def test_wilson_interval_known_values(k, n, lo, hi):
-    got = wilson_interval(k, n)
-    assert got[0] == pytest.approx(lo, abs=5e-4)
-    assert got[1] == pytest.approx(hi, abs=5e-4)
-
-
-def test_wilson_rejects_impossible_counts():
-    with pytest.raises(ValueError, match="successes"):
-        wilson_interval(5, 3)
 
 
 def test_auroc_perfect_inverse_and_ties():
@@ -81,9 +59,7 @@ def test_table_pools_seeds_and_shows_paper_numbers(tmp_path):
     cells = pool_trials(trials)
     cell = cells[("cable_insertion", "csdw", "full_insertion")]
     assert cell.trials == 20
-    assert cell.successes == int(
-        trials[(trials.setting == "csdw")]["full_insertion"].sum()
-    )
+    assert cell.successes == int(trials[(trials.setting == "csdw")]["full_insertion"].sum())
     df = table1_frame(cells, ["cable_insertion"])
     assert set(df.setting) == {"state", "command", "hybrid", "csdw"}
     md = table1_markdown(df, ["cable_insertion"])
