@@ -12,7 +12,8 @@ and a rerun gives the same trials. Outputs (``RUN_DIR/eval/TASK/`` by default)::
     eval.json        task, setting, seeds, workers, trials per minute, video paths
     videos/          MP4s of the first ``videos`` trials (offscreen rendering)
 
-Trials run in a ``spawn`` process pool when more than one worker is asked for;
+Trials run in a ``spawn`` process pool when more than one worker is asked for
+(or videos are recorded, so that ``MUJOCO_GL=egl`` is set before mujoco loads);
 each worker imports :mod:`csdw_core.sim`, loads the policy once and uses one
 torch thread.
 """
@@ -208,7 +209,7 @@ def _trial_worker(args: dict[str, Any]) -> dict[str, Any]:
             max_steps=args.get("max_steps"),
             video_path=video,
         )
-    except CsdwError as exc:
+    except (CsdwError, RuntimeError) as exc:
         if video is None:
             raise
         # rendering failed (no EGL): run the trial again without the video
@@ -319,7 +320,8 @@ def evaluate(
     )
     with bar:
         tid = bar.add_task("trials", total=trials)
-        if n_workers == 1:
+        # videos need MUJOCO_GL=egl before mujoco is imported: render in fresh processes
+        if n_workers == 1 and not videos:
             _worker_init()
             import torch
 
