@@ -207,7 +207,7 @@ def _welds(objects: list[str]) -> str:
 def _cable(cfg: SimConfig) -> tuple[str, str, str]:
     ins = cfg.cable
     hx, hy, hz = PLUG_HALF
-    hole = hy + ins.clearance + 0.001
+    hole = hy + ins.clearance  # anything that enters the hole is within the capture tolerance
     depth = ins.seat_depth + 0.004
     sx, sy, sz = SOCKET_POS
     walls = _walls("socket", depth, hole, 0.008, back=True).replace("{bits}", ENV_BITS)
@@ -241,7 +241,7 @@ def _connector(cfg: SimConfig) -> tuple[str, str, str]:
     ax, ay, az = CONN_A_HALF
     bx, by, bz = CONN_B_HALF
     mu = cfg.object_friction
-    hole = by + ins.clearance + 0.001
+    hole = by + ins.clearance
     wall = min(ay, az) - hole
     if wall <= 0.002:
         raise ValueError("connector clearance too large for the housing")

@@ -106,6 +106,7 @@ def test_time_limit_truncates():
         assert truncated == (k == 59)
 
 
+@pytest.mark.slow  # importing lerobot takes ~10 s
 @pytest.mark.parametrize("task", TASKS)
 def test_lerobot_factory_builds_the_env(task):
     from lerobot.envs.factory import make_env as lerobot_make_env
