@@ -15,6 +15,7 @@ from csdw_core.cli.app import app, run_app
 from csdw_core.cli import core as _core  # noqa: F401, E402  (calibrate, score, plot-episode)
 from csdw_core.cli import ingest as _ingest  # noqa: F401, E402  (ingest mcap, ingest lerobot)
 from csdw_core.cli import sim as _sim  # noqa: F401, E402  (simulate)
+from csdw_core.cli import train as _train  # noqa: F401, E402  (train, evaluate)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,0 +1,185 @@
+"""``csdw train`` and ``csdw evaluate``: one policy per setting, rollouts with stage success."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from csdw_core.cli.app import app, console
+from csdw_core.constants import SETTINGS
+from csdw_core.errors import ConfigError, OutputExistsError
+
+
+@app.command("train")
+def train_cmd(
+    dataset: Annotated[
+        Path, typer.Argument(help="LeRobot dataset root (command + state streams).")
+    ],
+    weights: Annotated[
+        Path,
+        typer.Option("--weights", help="weights.parquet from `csdw score` (frame weights w_t)."),
+    ],
+    setting: Annotated[
+        str, typer.Option("--setting", help=f"Supervision setting: one of {', '.join(SETTINGS)}.")
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", help="Run directory (resumed if it holds this run).")
+    ],
+    labels: Annotated[
+        Path | None,
+        typer.Option("--labels", help="labels.parquet; built from --calibration when omitted."),
+    ] = None,
+    calibration: Annotated[
+        Path | None,
+        typer.Option(
+            "--calibration", help="calibration.json, to build the labels when --labels is omitted."
+        ),
+    ] = None,
+    channel_map: Annotated[
+        Path | None,
+        typer.Option("--channel-map", help="Channel map (YAML/JSON) used to build labels."),
+    ] = None,
+    csdw_config: Annotated[
+        Path | None,
+        typer.Option(
+            "--csdw-config", help="CsdwConfig (YAML/JSON) used to build labels (default config)."
+        ),
+    ] = None,
+    steps: Annotated[
+        int | None, typer.Option("--steps", help="Optimiser steps (overrides the config).")
+    ] = None,
+    seed: Annotated[
+        int | None, typer.Option("--seed", help="Training seed (overrides the config).")
+    ] = None,
+    device: Annotated[
+        str | None, typer.Option("--device", help="auto, cpu or cuda (overrides the config).")
+    ] = None,
+    episodes: Annotated[
+        str | None, typer.Option("--episodes", help="Training split, e.g. '0-39' (default all).")
+    ] = None,
+    config: Annotated[
+        Path | None, typer.Option("--config", help="TrainConfig (YAML/JSON; nested `policy:`).")
+    ] = None,
+    overwrite: Annotated[
+        bool,
+        typer.Option("--overwrite", help="Discard an existing run in --out instead of resuming."),
+    ] = False,
+) -> None:
+    """Train a flow-matching policy under one supervision setting (paper eq. 7 for csdw)."""
+    from csdw_core.io.configs import load_model
+    from csdw_core.policy.configuration import TrainConfig
+    from csdw_core.policy.trainer import train
+
+    if setting not in SETTINGS:
+        raise ConfigError(f"--setting must be one of {SETTINGS}, got {setting!r}", field="setting")
+    eps = None
+    if episodes is not None:
+        from csdw_core.io.lerobot_io import parse_episode_spec, read_info
+
+        eps = tuple(parse_episode_spec(episodes, read_info(dataset).episode_indices))
+    cfg = load_model(TrainConfig, config, steps=steps, seed=seed, device=device, train_episodes=eps)
+    if labels is None:
+        labels_src = _build_labels(
+            dataset, weights, calibration, channel_map, csdw_config, out, overwrite
+        )
+    else:
+        labels_src = labels
+    result = train(dataset, labels_src, weights, setting, out, cfg, overwrite=overwrite)
+    how = f"resumed from step {result.resumed_from}" if result.resumed_from else "from scratch"
+    console.print(
+        f"trained {setting} for {result.steps} steps ({how}); final loss {result.final_loss:.4f}, "
+        f"{result.samples_per_s:.0f} samples/s -> {result.policy_dir}"
+    )
+
+
+def _build_labels(dataset, weights, calibration, channel_map, csdw_config, out, overwrite):
+    """labels.parquet from the dataset + calibration + weights, kept in the run directory."""
+    if calibration is None:
+        raise ConfigError("pass --labels, or --calibration to build the labels", field="labels")
+    from csdw_core.calibration import Calibration
+    from csdw_core.config import CsdwConfig
+    from csdw_core.io.weights_io import read_labels, read_weights, write_label_table
+    from csdw_core.pipeline_core import label_dataset
+
+    path = out / "labels.parquet"
+    if path.exists() and not overwrite:
+        return read_labels(path)  # a resumed run keeps the labels it started with
+    frame, meta = read_weights(weights)
+    if "threshold" not in meta:
+        raise ConfigError(
+            "weights metadata lacks csdw.threshold", file=weights, field="csdw.threshold"
+        )
+    table = label_dataset(
+        dataset,
+        Calibration.load(calibration),
+        CsdwConfig.from_file(str(csdw_config) if csdw_config else None),
+        frame,
+        float(meta["threshold"]),
+        channel_map=channel_map,
+    )
+    table.metadata.setdefault("threshold", float(meta["threshold"]))
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        write_label_table(path, table, overwrite=overwrite)
+    except OutputExistsError:
+        pass
+    return table
+
+
+@app.command("evaluate")
+def evaluate_cmd(
+    run_dir: Annotated[Path, typer.Argument(help="Run directory written by `csdw train`.")],
+    task: Annotated[str, typer.Option("--task", help="Benchmark task (cable_insertion, ...).")],
+    trials: Annotated[
+        int, typer.Option("--trials", help="Number of rollouts (trial i uses seed S+i).")
+    ],
+    seed: Annotated[
+        int, typer.Option("--seed", help="First trial seed (same for every setting).")
+    ] = 0,
+    workers: Annotated[
+        int | None, typer.Option("--workers", help="Parallel processes (default: available cores).")
+    ] = None,
+    videos: Annotated[int, typer.Option("--videos", help="Record MP4s of the first K trials.")] = 0,
+    max_steps: Annotated[
+        int | None,
+        typer.Option("--max-steps", help="Cap env steps per trial (default: time limit)."),
+    ] = None,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace an existing evaluation.")
+    ] = False,
+) -> None:
+    """Roll the policy out in the benchmark env; stage success rates with 95% Wilson intervals."""
+    from rich.table import Table
+
+    from csdw_core.evaluate import evaluate
+
+    s = evaluate(
+        run_dir,
+        task,
+        trials,
+        seed=seed,
+        workers=workers,
+        videos=videos,
+        max_steps=max_steps,
+        overwrite=overwrite,
+    )
+    table = Table(
+        title=f"{s.task} ({s.setting or 'policy'}), {s.trials} trials, seeds {seed}..{seed + trials - 1}"
+    )
+    for col in ("stage", "rate", "95% CI", "successes"):
+        table.add_column(col)
+    for stage, r in s.stages.items():
+        table.add_row(
+            stage,
+            f"{r['rate']:.2f}",
+            f"[{r['ci_low']:.2f}, {r['ci_high']:.2f}]",
+            f"{r['successes']}/{r['trials']}",
+        )
+    console.print(table)
+    console.print(
+        f"-> {s.summary_path}, {s.trials_path} ({s.trials_per_min:.1f} trials/min, {s.workers} workers)"
+    )
+    if s.video_error:
+        console.print(f"videos skipped: {s.video_error}")
