@@ -18,6 +18,8 @@ from pathlib import Path
 
 import matplotlib
 
+from csdw_core.figures import serialised
+
 matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
@@ -44,6 +46,7 @@ def _save(fig: plt.Figure, out_path: str | Path, overwrite: bool) -> Path:
     return out_path
 
 
+@serialised
 def plot_episode(
     command: np.ndarray,
     state: np.ndarray,
@@ -133,6 +136,7 @@ def plot_episode(
     return _save(fig, out_path, overwrite)
 
 
+@serialised
 def plot_hybrid_timeline(
     frame_table: pd.DataFrame,
     out_path: str | Path,

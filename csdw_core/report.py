@@ -15,6 +15,7 @@ import pandas as pd
 
 from csdw_core.constants import SETTINGS, TASK_STAGES
 from csdw_core.evaluate import wilson_interval
+from csdw_core.figures import serialised
 
 PAPER_TRIALS = {"cable_insertion": 35, "connector_mating": 30, "package_transfer": 30}
 """Real-robot trials per setting in the paper's Table 1."""
@@ -227,6 +228,7 @@ def weight_localisation(weight: np.ndarray, contact: np.ndarray) -> dict[str, fl
 # ----------------------------------------------------------------- figures
 
 
+@serialised
 def plot_gains(df: pd.DataFrame, tasks: Sequence[str], out: Path) -> Path:
     """Paper Fig. 5/8 view: Command-State differences per stage, and CSDW's final-stage gains."""
     import matplotlib

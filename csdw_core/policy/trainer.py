@@ -38,6 +38,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from csdw_core.errors import ConfigError, OutputExistsError
+from csdw_core.figures import serialised
 from csdw_core.io.atomic import write_text_atomic
 from csdw_core.policy.checkpoint import load_checkpoint, save_checkpoint, save_policy
 from csdw_core.policy.configuration import TrainConfig
@@ -154,6 +155,7 @@ def _last_checkpoint(out_dir: Path) -> Path | None:
     return d if d.is_dir() else None
 
 
+@serialised
 def _write_losses(
     out_dir: Path, rows: list[dict[str, float]], plot: bool = True
 ) -> tuple[Path, Path]:
