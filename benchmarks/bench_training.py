@@ -1,0 +1,162 @@
+"""Training throughput and rollout speed (issue 5).
+
+* training samples/s of the default policy (H=20, 3x256 MLP, batch 64) on a
+  synthetic 14-joint dataset: the CSDW step (eq. 7 with per-target weights)
+  against the same model's unweighted Command step (baseline, same run), and
+  the CSDW step with 1 vs 2 torch threads;
+* rollout trials per minute in ``cable_insertion`` with an untrained policy
+  (the cost of the env plus inference, not of success), 1 worker vs 2 workers
+  (spawn pool, start-up included);
+* GPU training throughput (bf16 autocast) only when CUDA is available.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from csdw_core.policy.configuration import PolicyConfig, TrainConfig
+from csdw_core.policy.data import TrainingSet
+from csdw_core.policy.modeling import FlowMatchingPolicy
+from csdw_core.policy.trainer import make_optimizer, training_step
+
+
+def _training_set(
+    setting: str, episodes: int = 20, length: int = 300, seed: int = 0
+) -> TrainingSet:
+    rng = np.random.default_rng(seed)
+    n = episodes * length
+    u = np.cumsum(rng.normal(0, 0.02, (n, 14)), axis=0).astype(np.float32)
+    return TrainingSet(
+        setting=setting,
+        chunk_size=PolicyConfig().chunk_size,
+        episode_index=np.repeat(np.arange(episodes), length),
+        index=np.arange(n),
+        frame_index=np.tile(np.arange(length), episodes),
+        observations={
+            "observation.state": (0.9 * u).astype(np.float32),
+            "observation.environment_state": rng.normal(0, 1, (n, 14)).astype(np.float32),
+        },
+        targets=u,
+        weight=(1 + rng.uniform(0, 1, n)).astype(np.float32),
+    )
+
+
+def _samples_per_s(setting: str, steps: int, threads: int, device: str = "cpu") -> float:
+    cfg = TrainConfig(steps=steps, device=device)
+    ts = _training_set(setting)
+    old = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        torch.manual_seed(0)
+        dev = torch.device(device)
+        policy = FlowMatchingPolicy(cfg.policy, ts.norm_stats()).to(dev)
+        opt = make_optimizer(policy, cfg)
+        for k in range(3):  # warm-up
+            training_step(policy, opt, ts, k, cfg, dev)
+        if dev.type == "cuda":
+            torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        for k in range(steps):
+            training_step(policy, opt, ts, k, cfg, dev)
+        if dev.type == "cuda":
+            torch.cuda.synchronize()
+        return steps * cfg.batch_size / (time.perf_counter() - t0)
+    finally:
+        torch.set_num_threads(old)
+
+
+def _policy_run(tmp: Path) -> Path:
+    import csdw_core.sim as sim
+    from csdw_core.policy.checkpoint import save_policy
+    from csdw_core.policy.modeling import NormStats
+
+    env = sim.make_env("cable_insertion")
+    obs, _ = env.reset(seed=0)
+    home = env.home_action()
+    env.close()
+    rng = np.random.default_rng(0)
+    d_e = len(obs["environment_state"])
+    stats = NormStats.compute(
+        {
+            "observation.state": obs["agent_pos"] + 0.01 * rng.normal(size=(64, 14)),
+            "observation.environment_state": obs["environment_state"]
+            + 0.01 * rng.normal(size=(64, d_e)),
+            "action": home + 0.01 * rng.normal(size=(64, 14)),
+        }
+    )
+    torch.manual_seed(0)
+    run = tmp / "run"
+    save_policy(run / "policy", FlowMatchingPolicy(PolicyConfig(), stats))
+    (run / "train_config.json").write_text(json.dumps({"setting": "bench"}))
+    return run
+
+
+def main(quick: bool = False) -> dict:
+    from csdw_core.evaluate import evaluate
+
+    steps = 20 if quick else 150
+    out: dict = {"machine": f"{torch.get_num_threads()} torch threads, CPU"}
+    # interleaved repeats, best of each: the 2 shared cores are noisy (other processes)
+    best: dict[tuple[str, int], float] = {}
+    for _ in range(3):
+        for setting, threads in (("command", 2), ("csdw", 2), ("csdw", 1), ("command", 1)):
+            r = _samples_per_s(setting, steps, threads=threads)
+            best[setting, threads] = max(best.get((setting, threads), 0.0), r)
+    cmd, csdw, csdw_1t = best["command", 2], best["csdw", 2], best["csdw", 1]
+    out["train_samples_per_s"] = {
+        "csdw_2_threads": round(csdw, 1),
+        "command_2_threads_baseline": round(cmd, 1),
+        "csdw_over_command": round(csdw / cmd, 3),
+        "csdw_1_thread": round(csdw_1t, 1),
+        "command_1_thread": round(best["command", 1], 1),
+        "csdw_over_command_1_thread": round(csdw_1t / best["command", 1], 3),
+        "2_threads_over_1": round(csdw / csdw_1t, 3),
+        "steps": steps,
+        "repeats": "best of 3, interleaved",
+        "batch": TrainConfig().batch_size,
+        "policy": "H=20, 3x256 MLP, 14-D state + 14-D env state, 14-D actions",
+    }
+    trials = 2 if quick else 8
+    max_steps = 150 if quick else 900
+    with tempfile.TemporaryDirectory() as tmp:
+        run = _policy_run(Path(tmp))
+        rates = {}
+        for w in (1, 2):
+            s = evaluate(
+                run,
+                "cable_insertion",
+                trials=trials,
+                workers=w,
+                max_steps=max_steps,
+                out_dir=Path(tmp) / f"eval{w}",
+                progress=False,
+            )
+            rates[w] = s.trials_per_min
+    out["rollout_trials_per_min"] = {
+        "1_worker": round(rates[1], 2),
+        "2_workers": round(rates[2], 2),
+        "2_over_1": round(rates[2] / rates[1], 3),
+        "trials": trials,
+        "steps_per_trial": max_steps,
+        "note": "untrained policy, cable_insertion, spawn start-up included in the 2-worker figure",
+    }
+    if torch.cuda.is_available():
+        gpu = _samples_per_s("csdw", steps * 4, threads=2, device="cuda")
+        out["gpu_train_samples_per_s"] = {
+            "csdw_bf16": round(gpu, 1),
+            "over_cpu_2_threads": round(gpu / csdw, 2),
+            "device": torch.cuda.get_device_name(0),
+        }
+    else:
+        out["gpu_train_samples_per_s"] = "no GPU"
+    return out
+
+
+if __name__ == "__main__":
+    print(json.dumps(main(), indent=2))
