@@ -86,7 +86,7 @@ def pool_trials(trials: pd.DataFrame) -> dict[tuple[str, str, str], Cell]:
     for (task, setting), group in trials.groupby(["task", "setting"], sort=False):
         for stage in TASK_STAGES.get(task, ()):
             if stage in group:
-                reached = group[stage].fillna(False).astype(bool)
+                reached = group[stage].astype("boolean").fillna(False).astype(bool)
                 cells[(task, setting, stage)] = Cell(int(reached.sum()), len(reached))
     return cells
 
