@@ -186,7 +186,12 @@ def _write_video(path: Path, frames: list[np.ndarray]) -> None:
     arr = np.stack(frames)
     h, w = arr.shape[1] // 2 * 2, arr.shape[2] // 2 * 2  # libx264 needs even sizes
     data = iio.imwrite(
-        "<bytes>", arr[:, :h, :w], plugin="pyav", codec="libx264", fps=int(COMMAND_HZ), extension=".mp4"
+        "<bytes>",
+        arr[:, :h, :w],
+        plugin="pyav",
+        codec="libx264",
+        fps=int(COMMAND_HZ),
+        extension=".mp4",
     )
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path, overwrite=True) as tmp:
@@ -237,6 +242,17 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
+TRIALS_PER_EXTRA_WORKER = 50
+"""Default pool sizing: a spawned worker costs ~10-15 s of imports on the 2-core dev machine
+while a trial takes ~0.5-1 s (benchmarks/bench_training.py), so a pool pays off only from
+about 50 trials per extra worker."""
+
+
+def default_workers(trials: int) -> int:
+    """Processes for ``trials`` rollouts when none is asked for: 1 below ~50 trials per worker."""
+    return max(1, min(available_cores(), trials // TRIALS_PER_EXTRA_WORKER))
+
+
 def evaluate(
     run_dir: str | Path,
     task: str,
@@ -258,7 +274,7 @@ def evaluate(
         task: a task of ``csdw_core.constants.TASKS`` (or its gym id / env name).
         trials: number of trials ``n``; trial ``i`` uses seed ``seed + i``.
         seed: first trial seed (the same for every setting: paired comparison).
-        workers: processes (None = min(trials, available cores)); 1 = in this process.
+        workers: processes (None = :func:`default_workers`); 1 = in this process.
         videos: record MP4s of the first ``videos`` trials.
         out_dir: where to write (default ``RUN_DIR/eval/TASK``).
         sim_config: :class:`csdw_core.sim.SimConfig` fields (ablations), shared by every trial.
@@ -291,7 +307,7 @@ def evaluate(
     if meta_file.is_file():
         setting = json.loads(meta_file.read_text()).get("setting")
     _load_cached(str(policy_dir))  # fail early (and in this process) on a bad checkpoint
-    n_workers = min(trials, workers or available_cores())
+    n_workers = min(trials, workers or default_workers(trials))
     jobs = [
         {
             "policy_dir": str(policy_dir),
