@@ -52,6 +52,10 @@ _RESUME_IGNORED = {"checkpoint_every", "keep_checkpoints", "log_every", "num_thr
 """TrainConfig fields that may change between a run and its resumption."""
 
 
+RUN_INPUT_FILES = {"labels.parquet"}
+"""Files a caller may put in a fresh run directory before training (``csdw train`` builds labels there)."""
+
+
 @dataclass
 class TrainResult:
     """What :func:`fit` produced."""
@@ -256,7 +260,7 @@ def fit(
     meta_path = out / "train_config.json"
     if out.exists() and overwrite:
         shutil.rmtree(out)
-    if out.exists() and any(out.iterdir()):
+    if out.exists() and any(p.name not in RUN_INPUT_FILES for p in out.iterdir()):
         if not meta_path.is_file():
             raise OutputExistsError(
                 f"{out} exists and is not a training run; pass --overwrite", file=out
