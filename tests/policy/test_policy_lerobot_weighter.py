@@ -154,6 +154,7 @@ def test_lerobot_update_policy_runs_act_with_csdw_weights(tmp_path, lerobot_data
         torch.manual_seed(100 + step)
         policy.train()
         per_target, _ = policy.forward(batch, reduction="none")
+        per_target = per_target.detach()
         expected = float((per_target * w).sum() / (w.sum() + 1e-6))
         paper = float((per_target * w).sum() / per_target.numel())
         torch.manual_seed(100 + step)
