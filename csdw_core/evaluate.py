@@ -341,13 +341,16 @@ def evaluate(
             _worker_init()
             import torch
 
-            threads = torch.get_num_threads()
-            try:
-                for job in jobs:
-                    records.append(_trial_worker(job))
-                    bar.advance(tid)
-            finally:
-                torch.set_num_threads(threads)
+            from csdw_core.policy.trainer import TORCH_LOCK
+
+            with TORCH_LOCK:  # exclusive use of torch's process-wide thread setting
+                threads = torch.get_num_threads()
+                try:
+                    for job in jobs:
+                        records.append(_trial_worker(job))
+                        bar.advance(tid)
+                finally:
+                    torch.set_num_threads(threads)
         else:
             ctx = mp.get_context("spawn")
             with ctx.Pool(n_workers, initializer=_worker_init) as pool:

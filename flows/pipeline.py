@@ -1,5 +1,8 @@
 """Flow ``csdw`` (deployment ``full-pipeline``): every stage a Prefect task, every result in MLflow.
 
+(No ``from __future__ import annotations`` here: the served flow resolves its
+parameter model from real annotations when the runner loads it by file path.)
+
 The stage sequence is :func:`csdw_core.runner.drive`; this module only supplies
 the two things that make it a Prefect flow with MLflow tracking:
 
@@ -11,7 +14,6 @@ the two things that make it a Prefect flow with MLflow tracking:
 - :class:`MlflowHooks`: the run layout of :mod:`flows.tracking`.
 """
 
-from __future__ import annotations
 
 import time
 from collections.abc import Sequence

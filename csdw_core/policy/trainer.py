@@ -26,6 +26,7 @@ import io
 import json
 import math
 import shutil
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
@@ -210,8 +211,23 @@ def _read_losses(out_dir: Path, upto: int) -> list[dict[str, float]]:
     ]
 
 
+TORCH_LOCK = threading.RLock()
+"""Held while a run owns torch's process-wide settings (threads, deterministic mode).
+
+Training and in-process evaluation change those settings for their duration;
+under a thread task runner two of them would otherwise change each other's
+numerics mid-run. Holding this lock makes each run exclusive in its process
+(parallel runs belong in separate processes).
+"""
+
+
 @contextlib.contextmanager
 def _torch_settings(cfg: TrainConfig):
+    with TORCH_LOCK:
+        yield from _torch_settings_unlocked(cfg)
+
+
+def _torch_settings_unlocked(cfg: TrainConfig):
     old_threads = torch.get_num_threads()
     old_det = torch.are_deterministic_algorithms_enabled()
     old_warn = torch.is_deterministic_algorithms_warn_only_enabled()
