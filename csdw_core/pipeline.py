@@ -158,6 +158,8 @@ class EvalPlan(_Model):
     """Seed of the first trial (kept apart from demonstration seeds)."""
     videos: int = 1
     """MP4 videos of the first few trials per run (0: none)."""
+    video_settings: tuple[str, ...] = SETTINGS
+    """Settings whose runs record videos (a video costs about a minute of CPU)."""
     chunk: int = 5
     """Trials per mapped evaluation task."""
 

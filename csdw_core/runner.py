@@ -364,7 +364,12 @@ def drive(config: PipelineConfig, ex: Executor, hooks: Hooks) -> dict:
                 groups = chunks(
                     list(iter_trial_seeds(config.evaluation, eval_task)), config.evaluation.chunk
                 )
-                videos = [config.evaluation.videos if i == 0 else 0 for i in range(len(groups))]
+                n_videos = (
+                    config.evaluation.videos
+                    if setting in config.evaluation.video_settings and seed == config.train.seeds[0]
+                    else 0
+                )
+                videos = [n_videos if i == 0 else 0 for i in range(len(groups))]
                 evals = ex.map(
                     "evaluate", work, task, tr["run_dir"], eval_task, groups, videos, mapped=[4, 5]
                 )
