@@ -337,8 +337,7 @@ def run_stage(out: Path, body: Callable[[Path], dict], *, resumable: bool = Fals
     """
     done = completed(out)
     if done is not None:
-        done["cached"] = True
-        return done
+        return _absolute(done, out) | {"cached": True}
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.parent / f".{out.name}.partial"
     if tmp.exists() and not resumable:
