@@ -14,7 +14,6 @@ the two things that make it a Prefect flow with MLflow tracking:
 - :class:`MlflowHooks`: the run layout of :mod:`flows.tracking`.
 """
 
-
 import time
 from collections.abc import Sequence
 from pathlib import Path

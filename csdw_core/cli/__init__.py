@@ -9,13 +9,16 @@ from __future__ import annotations
 
 import sys
 
+from csdw_core.cli import (
+    core,  # calibrate, score, plot-episode
+    ingest,  # ingest mcap, ingest lerobot
+    sim,  # simulate
+    train,  # train, evaluate
+)
 from csdw_core.cli.app import app, run_app
 
-# Command modules: importing one registers its commands on ``app``.
-from csdw_core.cli import core as _core  # noqa: F401, E402  (calibrate, score, plot-episode)
-from csdw_core.cli import ingest as _ingest  # noqa: F401, E402  (ingest mcap, ingest lerobot)
-from csdw_core.cli import sim as _sim  # noqa: F401, E402  (simulate)
-from csdw_core.cli import train as _train  # noqa: F401, E402  (train, evaluate)
+COMMAND_MODULES = (core, ingest, sim, train)
+"""Modules whose import registered their commands on ``app``."""
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -23,4 +26,4 @@ def main(argv: list[str] | None = None) -> None:
     sys.exit(run_app(argv))
 
 
-__all__ = ["app", "main"]
+__all__ = ["COMMAND_MODULES", "app", "main"]

@@ -25,9 +25,7 @@ def _umask() -> int:
 
 def _check_target(path: Path, overwrite: bool) -> None:
     if path.exists() and not overwrite:
-        raise OutputExistsError(
-            f"{path} already exists; pass --overwrite to replace it", file=path
-        )
+        raise OutputExistsError(f"{path} already exists; pass --overwrite to replace it", file=path)
 
 
 @contextlib.contextmanager

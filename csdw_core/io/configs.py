@@ -4,14 +4,11 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import TypeVar
 
 import pydantic
 import yaml
 
 from csdw_core.errors import ConfigError
-
-M = TypeVar("M", bound=pydantic.BaseModel)
 
 
 def read_mapping(path: str | Path) -> dict:
@@ -41,7 +38,9 @@ def validation_error(exc: pydantic.ValidationError, file: str | Path | None = No
     return ConfigError(f"invalid {title}: " + "; ".join(lines), file=file, field=field)
 
 
-def load_model(model: type[M], path: str | Path | None, **overrides: object) -> M:
+def load_model[M: pydantic.BaseModel](
+    model: type[M], path: str | Path | None, **overrides: object
+) -> M:
     """Build ``model`` from an optional YAML/JSON file plus keyword overrides."""
     data = read_mapping(path) if path is not None else {}
     data.update({k: v for k, v in overrides.items() if v is not None})
