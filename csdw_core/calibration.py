@@ -504,7 +504,9 @@ def calibrate(
         else:
             nu = jitter
         sp = speed_all[:, j].astype(np.float64)
-        moving = sp[sp > jitter]
+        # Changes below numerical precision are not motion: a state held exactly
+        # still (or its float complement 1 - S) must not count as moving.
+        moving = sp[sp > max(jitter, cfg.range_epsilon)]
         if moving.size:
             v = float(np.percentile(moving, cfg.response_rate_percentile))
         else:

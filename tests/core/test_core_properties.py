@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import synthetic as syn
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from csdw_core.calibration import calibrate
@@ -94,6 +94,9 @@ def test_weights_invariant_under_affine_change_of_units(seed, a, b, a2, b2):
 
 @SETTINGS
 @given(seed=st.integers(0, 10_000), a=st.floats(0.01, 100.0), b=st.floats(-10.0, 10.0))
+# Found by hypothesis: 1 - S leaves sub-precision changes where S held exactly still,
+# which the response rate used to count as motion.
+@example(seed=2500, a=1.0, b=1.0)
 def test_weights_invariant_under_flipped_state_polarity(seed, a, b):
     eps = _episodes(seed)
     # the gripper (per-stream ranges by default): S -> b - a S
