@@ -29,6 +29,14 @@ class PolicyConfig(BaseModel):
     """Size of the sinusoidal embedding of the flow time tau in [0, 1] (even)."""
     flow_steps: int = Field(10, ge=1, le=1000)
     """Euler integration steps from noise (tau = 0) to action (tau = 1) at inference."""
+    parameterization: Literal["velocity", "sample"] = "sample"
+    """What the MLP outputs. ``velocity``: ``v_theta`` directly. ``sample``: the clean chunk
+    ``A1_hat``, and ``v_theta = (A1_hat - A_tau) / max(1 - tau, tau_eps)`` (the exact form of the
+    optimal rectified-flow velocity). The loss is the velocity error either way; ``sample``
+    spares the MLP from carrying the ``H*D``-dimensional noise through its hidden layers,
+    which a velocity MLP narrower than ``H*D`` cannot do (its chunks stay noisy)."""
+    tau_eps: float = Field(0.05, gt=0, lt=1)
+    """Floor on ``1 - tau`` in the ``sample`` parameterization (bounds the velocity near tau = 1)."""
     use_env_state: bool = True
     """Condition on ``observation.environment_state`` (object poses) when the dataset has it."""
     image_keys: tuple[str, ...] = ()

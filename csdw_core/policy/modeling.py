@@ -189,7 +189,12 @@ class FlowMatchingPolicy(nn.Module):
             [obs_feat, a_tau.reshape(b, -1), time_embedding(tau, self.config.time_embed_dim)],
             dim=-1,
         )
-        return self.velocity(x).reshape(b, self.config.chunk_size, self.action_dim)
+        out = self.velocity(x).reshape(b, self.config.chunk_size, self.action_dim)
+        if self.config.parameterization == "velocity":
+            return out
+        # sample parameterization: out = A1_hat, v = (A1_hat - A_tau) / (1 - tau)
+        denom = (1.0 - tau).clamp_min(self.config.tau_eps).to(out.dtype)[:, None, None]
+        return (out - a_tau.to(out.dtype)) / denom
 
     # -- training ------------------------------------------------------------------------------
     def compute_loss(
