@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-
 import numpy as np
 import pandas as pd
 import pytest
@@ -68,27 +66,9 @@ def test_weights_are_per_target_clipped_at_episode_end_and_zero_on_padding():
     assert e.value.field == "index"
 
 
-class _SingleProcessAccelerator:
-    """The parts of accelerate.Accelerator that update_policy uses, for one CPU process.
-
-    (accelerate ships with lerobot[training], which this environment does not install.)
-    """
-
-    def autocast(self):
-        return contextlib.nullcontext()
-
-    def backward(self, loss):
-        loss.backward()
-
-    def clip_grad_norm_(self, params, max_norm):
-        return torch.nn.utils.clip_grad_norm_(params, max_norm)
-
-    def unwrap_model(self, model, keep_fp32_wrapper=True):
-        return model
-
-
 @pytest.mark.slow
 def test_lerobot_update_policy_runs_act_with_csdw_weights(tmp_path, lerobot_dataset):
+    from accelerate import Accelerator
     from lerobot.configs.types import FeatureType
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.act.configuration_act import ACTConfig
@@ -140,6 +120,9 @@ def test_lerobot_update_policy_runs_act_with_csdw_weights(tmp_path, lerobot_data
         ds, batch_size=8, shuffle=True, generator=torch.Generator().manual_seed(0)
     )
     optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-3)
+    # lerobot-train's own accelerator, one CPU process (what update_policy is called with)
+    accelerator = Accelerator(cpu=True)
+    policy, optimizer = accelerator.prepare(policy, optimizer)
     meters = {k: AverageMeter(k, ":.3f") for k in ("loss", "grad_norm", "lr", "update_s")}
     tracker = MetricsTracker(8, ds.num_frames, ds.num_episodes, meters)
     before = [p.detach().clone() for p in policy.parameters()]
@@ -164,7 +147,7 @@ def test_lerobot_update_policy_runs_act_with_csdw_weights(tmp_path, lerobot_data
             batch,
             optimizer,
             1.0,
-            _SingleProcessAccelerator(),
+            accelerator,
             sample_weighter=weighter,
         )
         assert tracker.loss.val == pytest.approx(expected, rel=1e-5)
