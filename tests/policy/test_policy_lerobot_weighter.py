@@ -166,3 +166,68 @@ def test_lerobot_update_policy_runs_act_with_csdw_weights(tmp_path, lerobot_data
     valid = ~batch["action_is_pad"]
     mean_loss, _ = policy.forward(batch)
     torch.testing.assert_close(per_target.sum() / valid.sum(), mean_loss)
+
+
+@pytest.mark.slow
+def test_lerobot_train_entry_point_trains_act_with_csdw_weights(tmp_path, lerobot_dataset):
+    """``python -m csdw_core.policy.lerobot_weighter`` is lerobot-train with the CSDW weighter."""
+    import re
+    import subprocess
+    import sys
+
+    from csdw_core.io.weights_io import WEIGHT_COLUMNS, write_weights
+
+    rng = np.random.default_rng(0)
+    episodes = []
+    for t in LENGTHS:
+        u = np.cumsum(rng.normal(0, 0.1, (t, 4)), axis=0).astype(np.float32)
+        episodes.append(
+            {
+                "action": u,
+                "observation.state": (0.9 * u).astype(np.float32),
+                "observation.environment_state": rng.normal(0, 1, (t, 3)).astype(np.float32),
+            }
+        )
+    root = lerobot_dataset(tmp_path / "ds", episodes, fps=30)
+    weights = tmp_path / "weights.parquet"
+    frame = _weights_frame()
+    for col in WEIGHT_COLUMNS:
+        if col not in frame:
+            frame[col] = 0.0
+    frame["hybrid"] = False
+    write_weights(weights, frame, threshold=0.5, gamma=1.0, percentile=60.0, config_hash="test")
+    out = tmp_path / "act_csdw"
+    cmd = [
+        sys.executable,
+        "-m",
+        "csdw_core.policy.lerobot_weighter",
+        "--dataset.repo_id=local/ds",
+        f"--dataset.root={root}",
+        "--policy.type=act",
+        "--policy.push_to_hub=false",
+        "--policy.device=cpu",
+        f"--policy.chunk_size={H}",
+        f"--policy.n_action_steps={H}",
+        "--policy.dim_model=32",
+        "--policy.n_heads=2",
+        "--policy.dim_feedforward=64",
+        "--policy.n_encoder_layers=1",
+        "--policy.n_decoder_layers=1",
+        "--sample_weighting.type=csdw",
+        f"--sample_weighting.progress_path={weights}",
+        f"--output_dir={out}",
+        "--steps=4",
+        "--batch_size=4",
+        "--num_workers=0",
+        "--log_freq=1",
+        "--save_freq=4",
+        "--wandb.enable=false",
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, log[-3000:]
+    assert "Creating sample weighter: csdw" in log
+    # lerobot logs the weighter's batch statistics with every step
+    means = [float(m) for m in re.findall(r"sample_weight_mean_weight:([0-9.]+)", log)]
+    assert len(means) == 4 and all(m > 1.0 for m in means)
+    assert (out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").exists()
