@@ -238,16 +238,30 @@ PROFILES: dict[str, dict[str, Any]] = {
     },
     # `make run`: every task and setting, small enough for a coffee break.
     "small": {
-        "source": {"kind": "sim", "tasks": list(TASKS), "episodes": 12},
-        "train": {"settings": list(SETTINGS), "seeds": [0], "steps": 300},
-        "evaluation": {"trials": 6, "videos": 1, "chunk": 3},
-        "chunk_episodes": 6,
+        "source": {"kind": "sim", "tasks": list(TASKS), "episodes": 30},
+        "train": {
+            "settings": list(SETTINGS),
+            "seeds": [0],
+            "steps": 4000,
+            "overrides": {"num_threads": 1},
+        },
+        "evaluation": {"trials": 10, "videos": 1, "chunk": 5},
+        "chunk_episodes": 10,
     },
     # `make reproduce-table1` (default): under 45 minutes on a 2-core CPU.
+    # 80 demos/task, 16k steps x batch 64 (~25 epochs): cable_insertion Command reached
+    # alignment/full insertion in 10/20 and 8/20 trials after 20k steps (0/10 with 3k steps).
+    # One torch thread: on the shared 2-core machine two threads collapse to ~0.5-1k samples/s
+    # when another process holds a core (1 thread: ~16-18k samples/s, ~80 s per run).
     "quick": {
-        "source": {"kind": "sim", "tasks": list(TASKS), "episodes": 40},
-        "train": {"settings": list(SETTINGS), "seeds": [0], "steps": 1500},
-        "evaluation": {"trials": 20, "videos": 1, "chunk": 5},
+        "source": {"kind": "sim", "tasks": list(TASKS), "episodes": 80},
+        "train": {
+            "settings": list(SETTINGS),
+            "seeds": [0],
+            "steps": 16000,
+            "overrides": {"num_threads": 1},
+        },
+        "evaluation": {"trials": 30, "videos": 1, "chunk": 10},
         "chunk_episodes": 10,
     },
     # `make reproduce-table1 PROFILE=full`: the paper's demonstration and trial counts.
