@@ -100,6 +100,9 @@ def load_policy(path: str | Path, device: str | torch.device = "cpu") -> FlowMat
     cfg = _read_json(d / CONFIG_FILE)
     if not isinstance(cfg, dict) or cfg.get("format") != FORMAT:
         raise CheckpointError(f"not a {FORMAT} checkpoint", file=d / CONFIG_FILE, field="format")
+    if isinstance(cfg.get("policy"), dict):
+        # policies saved before PolicyConfig.parameterization existed predict the velocity
+        cfg["policy"].setdefault("parameterization", "velocity")
     try:
         config = PolicyConfig.model_validate(cfg["policy"])
     except (KeyError, ValidationError) as exc:

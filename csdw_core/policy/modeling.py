@@ -8,7 +8,10 @@ The policy predicts a chunk of ``H`` joint targets from one observation::
 
 Training (rectified flow): ``A0 ~ N(0, I)``, ``A1`` the normalised chunk, flow
 time ``tau ~ U(0, 1)``, ``A_tau = (1 - tau) A0 + tau A1``; the velocity field
-``v_theta(A_tau, tau, x_t)`` regresses ``A1 - A0``. The per-target error
+``v_theta(A_tau, tau, x_t)`` regresses ``A1 - A0``. By default (``parameterization =
+"sample"``) the MLP outputs the clean chunk ``A1_hat`` and ``v_theta = (A1_hat - A_tau) /
+max(1 - tau, tau_eps)``, the form of the optimal velocity, so the network never has to copy
+the ``H*D`` noise coordinates through its hidden layers. The per-target error
 ``l[b, n] = mean_d (v_theta - (A1 - A0))[b, n, d]^2`` (averaged over the action
 coordinates) is what :func:`csdw_core.policy.loss.weighted_flow_loss` weights
 (eq. 7). Inference integrates ``dA/dtau = v_theta`` with ``flow_steps`` Euler

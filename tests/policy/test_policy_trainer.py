@@ -16,7 +16,11 @@ from csdw_core.io.configs import load_model
 from csdw_core.policy.checkpoint import CheckpointError, load_policy, save_policy
 from csdw_core.policy.configuration import PolicyConfig, TrainConfig
 from csdw_core.policy.data import build_training_set
-from csdw_core.policy.modeling import FlowMatchingPolicy, RecedingHorizonController
+from csdw_core.policy.modeling import (
+    FlowMatchingPolicy,
+    RecedingHorizonController,
+    time_embedding,
+)
 from csdw_core.policy.trainer import fit, learning_rate
 
 H = 8
@@ -180,3 +184,45 @@ def test_training_reduces_the_flow_matching_loss(synth, tmp_path):
     )
     curve = pd.read_csv(r.losses_csv)["loss"].to_numpy()
     assert curve[-20:].mean() < 0.8 * curve[:10].mean()
+
+
+def test_sample_parameterization_is_the_optimal_velocity_form(ts):
+    """``v = (A1_hat - A_tau) / max(1 - tau, eps)``: the last Euler step lands on the MLP's sample."""
+    torch.manual_seed(0)
+    cfg = PolicyConfig(chunk_size=H, n_action_steps=4, hidden_dim=32, flow_steps=4)
+    assert cfg.parameterization == "sample"
+    policy = FlowMatchingPolicy(cfg, ts.norm_stats()).eval()
+    batch = ts.get_batch(np.arange(5))
+    obs = policy.encode_observation(batch)
+    a_tau = torch.randn(5, H, policy.action_dim)
+    for t in (0.0, 0.5, 0.99):
+        tau = torch.full((5,), t)
+        x = torch.cat(
+            [obs, a_tau.reshape(5, -1), time_embedding(tau, cfg.time_embed_dim)],
+            dim=-1,
+        )
+        sample = policy.velocity(x).reshape(5, H, -1)
+        expected = (sample - a_tau) / max(1.0 - t, cfg.tau_eps)
+        torch.testing.assert_close(policy.velocity_field(a_tau, tau, obs), expected)
+    # a velocity policy's MLP output is the velocity itself
+    vcfg = cfg.model_copy(update={"parameterization": "velocity"})
+    torch.manual_seed(0)
+    vpol = FlowMatchingPolicy(vcfg, ts.norm_stats()).eval()
+    tau = torch.full((5,), 0.5)
+    x = torch.cat(
+        [obs, a_tau.reshape(5, -1), time_embedding(tau, cfg.time_embed_dim)],
+        dim=-1,
+    )
+    torch.testing.assert_close(
+        vpol.velocity_field(a_tau, tau, obs), vpol.velocity(x).reshape(5, H, -1)
+    )
+
+
+def test_policy_saved_without_parameterization_loads_as_velocity(ts, tmp_path):
+    torch.manual_seed(0)
+    cfg = PolicyConfig(chunk_size=H, n_action_steps=4, hidden_dim=32, parameterization="velocity")
+    d = save_policy(tmp_path / "p", FlowMatchingPolicy(cfg, ts.norm_stats()))
+    meta = json.loads((d / "config.json").read_text())
+    del meta["policy"]["parameterization"]
+    (d / "config.json").write_text(json.dumps(meta))
+    assert load_policy(d).config.parameterization == "velocity"
