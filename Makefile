@@ -10,6 +10,7 @@ export UV_PYTHON := $(PYTHON312)
 export UV_PYTHON_DOWNLOADS := never
 export UV_LINK_MODE := copy
 export MPLBACKEND := Agg
+export MUJOCO_GL ?= egl
 export PREFECT_SERVER_ANALYTICS_ENABLED := false
 export HF_HUB_OFFLINE := 1
 

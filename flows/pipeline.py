@@ -120,6 +120,13 @@ class MlflowHooks:
             parent=self.task_runs[task_name],
             tags={"csdw.stage": stage, "csdw.task": task_name},
         )
+        if stage == "simulate":
+            from csdw_core.sim.config import SimConfig
+
+            params = {
+                **params,
+                "controller": SimConfig(**params.get("controller", {})).model_dump(mode="json"),
+            }
         if params:
             t.log_params(run, flatten(params))
         t.log_metrics(run, _scalars(result))
@@ -144,15 +151,17 @@ class MlflowHooks:
             parent=self.task_runs[task_name],
             tags={"csdw.setting": setting, "csdw.seed": str(seed), "csdw.task": task_name},
         )
+        from csdw_core.policy.configuration import TrainConfig
+
         plan = self.config.train
+        resolved = TrainConfig(**{**plan.overrides, "steps": plan.steps, "seed": seed})
         t.log_params(
             run,
             {
                 "setting": setting,
                 "seed": seed,
-                "steps": plan.steps,
-                **flatten(plan.overrides, "train."),
-                **flatten(self.config.scoring, "scoring."),
+                **flatten(resolved.model_dump(mode="json"), "train."),
+                **flatten(self.config.scoring_config().model_dump(mode="json"), "scoring."),
             },
         )
         history = Path(trained["history"])

@@ -11,7 +11,7 @@ import imageio.v3 as iio
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from conftest import make_lerobot_dataset, tracking_episode
+from lerobot_builders import make_lerobot_dataset, tracking_episode
 
 from csdw_core.calibration import Calibration
 from csdw_core.cli import run_app

@@ -7,7 +7,7 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import make_lerobot_dataset, tracking_episode
+from lerobot_builders import make_lerobot_dataset, tracking_episode
 
 from csdw_core.channels import ChannelMap
 from csdw_core.errors import ChannelMapError, ConfigError, DatasetError

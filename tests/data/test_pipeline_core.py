@@ -5,7 +5,7 @@ from __future__ import annotations
 import imageio.v3 as iio
 import numpy as np
 import pytest
-from conftest import make_lerobot_dataset, tracking_episode
+from lerobot_builders import make_lerobot_dataset, tracking_episode
 
 from csdw_core.config import CsdwConfig
 from csdw_core.errors import ChannelMapError, DatasetError, OutputExistsError

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import FPS, NS, lag_map, lag_streams, read_dataset
+from ingest_helpers import FPS, NS, lag_map, lag_streams, read_dataset
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 

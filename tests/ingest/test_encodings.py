@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import FPS, lag_map, lag_streams, read_dataset
+from ingest_helpers import FPS, lag_map, lag_streams, read_dataset
 
 from csdw_core.constants import ACTION, OBS_STATE
 from csdw_core.episodes import Episode

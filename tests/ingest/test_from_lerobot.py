@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 import yaml
-from conftest import read_dataset
+from ingest_helpers import read_dataset
 
 from csdw_core.cli import run_app
 from csdw_core.constants import ACTION, OBS_ENV_STATE, OBS_STATE

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
-from conftest import FPS
+from ingest_helpers import FPS
 
 from csdw_core.ingest import TopicMap, ingest_mcap
 from csdw_core.ingest.synth import teleop_streams, teleop_topic_map, write_synthetic_mcap

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import yaml
-from conftest import FPS, read_dataset
+from ingest_helpers import FPS, read_dataset
 
 from csdw_core.constants import ACTION, GT_PHASE, OBS_ENV_STATE, OBS_STATE
 

@@ -67,7 +67,7 @@ def mlflow_uri(tmp_path, monkeypatch):
 @pytest.fixture
 def scored_dataset(tmp_path: Path) -> tuple[str, str, dict]:
     """(dataset root, calibration.json, scoring config) of three tracking episodes."""
-    from conftest import make_lerobot_dataset, tracking_episode
+    from lerobot_builders import make_lerobot_dataset, tracking_episode
 
     from csdw_core import stages
     from csdw_core.config import CsdwConfig
@@ -119,9 +119,10 @@ def test_flow_logs_parent_and_child_runs(harness, mlflow_uri, tmp_path):
         by_name = {r.info.run_name: r for r in runs}
         (task_run,) = [r for r in runs if r.info.run_name.startswith(f"{task}__pipeline__")]
         assert task_run.data.tags["csdw.pipeline_run"] == parent.info.run_id
-        for stage in ("ingest", "calibrate", "score", "labels"):
+        for stage in ("simulate", "ingest", "calibrate", "score", "labels"):
             run = by_name[f"{task}__{stage}"]
             assert run.data.tags["mlflow.parentRunId"] == task_run.info.run_id
+        assert "controller.latency_ms" in by_name[f"{task}__simulate"].data.params
         assert "calibration.json" in _artifact_paths(
             client, by_name[f"{task}__calibrate"].info.run_id
         )
@@ -133,6 +134,10 @@ def test_flow_logs_parent_and_child_runs(harness, mlflow_uri, tmp_path):
             run = by_name[f"{task}__{setting}__0"]
             assert run.data.tags["mlflow.parentRunId"] == task_run.info.run_id
             assert run.data.params["setting"] == setting
+            # The full resolved configs, not only what the profile overrode.
+            assert run.data.params["train.steps"] == "12"
+            assert "train.policy.chunk_size" in run.data.params
+            assert run.data.params["scoring.gamma"] == "1.0"
             history = client.get_metric_history(run.info.run_id, "train/loss")
             assert len(history) >= 2 and all(m.value > 0 for m in history)
             final = [
