@@ -8,7 +8,6 @@ UV := $(shell command -v uv 2>/dev/null || echo $(HOME)/.local/bin/uv)
 PYTHON312 := $(shell (python3.12 -c 'import sys; print(sys.executable)' 2>/dev/null) || ls -d $(HOME)/.pyenv/versions/3.12*/bin/python3.12 2>/dev/null | tail -1)
 export UV_PYTHON := $(PYTHON312)
 export UV_PYTHON_DOWNLOADS := never
-export UV_LINK_MODE := copy
 export MPLBACKEND := Agg
 export MUJOCO_GL ?= egl
 export PREFECT_SERVER_ANALYTICS_ENABLED := false
