@@ -245,7 +245,7 @@ PROFILES: dict[str, dict[str, Any]] = {
             "steps": 4000,
             "overrides": {"num_threads": 1},
         },
-        "evaluation": {"trials": 10, "videos": 1, "chunk": 5},
+        "evaluation": {"trials": 10, "videos": 1, "video_settings": ["csdw"], "chunk": 5},
         "chunk_episodes": 10,
     },
     # `make reproduce-table1` (default): under 45 minutes on a 2-core CPU.
@@ -261,7 +261,7 @@ PROFILES: dict[str, dict[str, Any]] = {
             "steps": 16000,
             "overrides": {"num_threads": 1},
         },
-        "evaluation": {"trials": 30, "videos": 1, "chunk": 10},
+        "evaluation": {"trials": 30, "videos": 1, "video_settings": ["csdw"], "chunk": 10},
         "chunk_episodes": 10,
     },
     # `make reproduce-table1 PROFILE=full`: the paper's demonstration and trial counts.
