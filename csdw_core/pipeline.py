@@ -249,10 +249,10 @@ PROFILES: dict[str, dict[str, Any]] = {
         "chunk_episodes": 10,
     },
     # `make reproduce-table1` (default): under 45 minutes on a 2-core CPU.
-    # 80 demos/task, 16k steps x batch 64 (~25 epochs): cable_insertion Command reached
-    # alignment/full insertion in 10/20 and 8/20 trials after 20k steps (0/10 with 3k steps).
-    # One torch thread: on the shared 2-core machine two threads collapse to ~0.5-1k samples/s
-    # when another process holds a core (1 thread: ~16-18k samples/s, ~80 s per run).
+    # 80 demos/task, 16k steps x batch 64 (~25 epochs of cable_insertion's 42k frames); one
+    # run without videos took 1223 s wall (~60 s per training run). One torch thread: on the
+    # shared 2-core machine two threads collapse to ~0.5-1k samples/s when another process
+    # holds a core (1 thread: ~16-18k samples/s).
     "quick": {
         "source": {"kind": "sim", "tasks": list(TASKS), "episodes": 80},
         "train": {
