@@ -16,6 +16,7 @@ recomputed, a killed training run resumes from its last checkpoint.
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -38,19 +39,56 @@ from csdw_core.pipeline import (
     stage_key,
 )
 
+# ------------------------------------------------------------- code keys
+
+_PACKAGE = Path(__file__).resolve().parent
+_CORE = ("config.py", "channels.py", "calibration.py", "episodes.py", "io", "pipeline_core.py")
+STAGE_CODE: dict[str, tuple[str, ...]] = {
+    "simulate": ("sim",),
+    "ingest": ("ingest", "io"),
+    "calibrate": _CORE,
+    "score": (*_CORE, "scoring.py"),
+    "weights": (*_CORE, "scoring.py", "plots.py", "report.py"),
+    "labels": (*_CORE, "labels.py"),
+    "train": ("policy",),
+    "evaluate": ("evaluate.py", "policy", "sim"),
+    "summary": ("evaluate.py",),
+}
+"""Sources each stage's output depends on (paths inside ``csdw_core``).
+
+Their content is part of the stage key, like Prefect's TASK_SOURCE cache
+policy: after a change to the policy code, a rerun retrains instead of reusing
+policies the old code made; an unrelated change keeps every cached stage.
+"""
+
+
+@functools.cache
+def code_version(stage: str) -> str:
+    """Fingerprint of the source files ``stage`` depends on."""
+    files: list[Path] = []
+    for rel in STAGE_CODE[stage]:
+        path = _PACKAGE / rel
+        files += sorted(path.rglob("*.py")) if path.is_dir() else [path]
+    return fingerprint(*[f.read_text() for f in files])
+
+
+def _stage_key(stage: str, *parts: object) -> str:
+    return stage_key(stage, code_version(stage), *parts)
+
+
 # ----------------------------------------------------------- keyed stages
 
 
 def simulate(work: str, group: str, seeds: list[int], controller: dict) -> dict:
     """Record demonstrations of task ``group`` for ``seeds``."""
-    out = stage_dir(work, group, stage_key("simulate", group, seeds, controller))
+    out = stage_dir(work, group, _stage_key("simulate", group, seeds, controller))
     return run_stage(out, lambda tmp: stages.simulate_chunk(group, seeds, controller, tmp))
 
 
 def ingest(work: str, group: str, source: dict, files: list[str], topic_map: str | None) -> dict:
     """MCAP files (or a LeRobot source) -> a LeRobot v3 dataset."""
     if source["kind"] == "lerobot":
-        key = stage_key("ingest", source, Path(source["root"]))
+        key = _stage_key("ingest", source, Path(source["root"]))
         out = stage_dir(work, group, key)
         return run_stage(
             out,
@@ -62,7 +100,7 @@ def ingest(work: str, group: str, source: dict, files: list[str], topic_map: str
                 tmp,
             ),
         )
-    key = stage_key("ingest", source, files, *[Path(f) for f in files], Path(topic_map or ""))
+    key = _stage_key("ingest", source, files, *[Path(f) for f in files], Path(topic_map or ""))
     out = stage_dir(work, group, key)
     return run_stage(
         out,
@@ -78,7 +116,7 @@ def ingest(work: str, group: str, source: dict, files: list[str], topic_map: str
 
 
 def calibrate(work: str, group: str, dataset: str, scoring: dict, cmap: str | None) -> dict:
-    out = stage_dir(work, group, stage_key("calibrate", _key(dataset), scoring, cmap))
+    out = stage_dir(work, group, _stage_key("calibrate", _key(dataset), scoring, cmap))
     return run_stage(out, lambda tmp: stages.calibrate(dataset, scoring, cmap, tmp))
 
 
@@ -91,7 +129,7 @@ def score(
     cmap: str | None,
     episodes: list[int],
 ) -> dict:
-    out = stage_dir(work, group, stage_key("score", _key(calibration), episodes))
+    out = stage_dir(work, group, _stage_key("score", _key(calibration), episodes))
     return run_stage(
         out, lambda tmp: stages.score_chunk(dataset, calibration, scoring, cmap, episodes, tmp)
     )
@@ -106,7 +144,7 @@ def merge_scores(
     dataset: str,
     cmap: str | None,
 ) -> dict:
-    out = stage_dir(work, group, stage_key("weights", [_key(p) for p in parts]))
+    out = stage_dir(work, group, _stage_key("weights", [_key(p) for p in parts]))
 
     def body(tmp: Path) -> dict:
         result = stages.merge_scores(parts, calibration, scoring, tmp)
@@ -126,7 +164,7 @@ def labels(
     scoring: dict,
     cmap: str | None,
 ) -> dict:
-    out = stage_dir(work, group, stage_key("labels", _key(weights)))
+    out = stage_dir(work, group, _stage_key("labels", _key(weights)))
     return run_stage(
         out, lambda tmp: stages.labels(dataset, calibration, weights, scoring, cmap, tmp)
     )
@@ -144,7 +182,7 @@ def train(
     overrides: dict,
 ) -> dict:
     """Train one (setting, seed); the loss history is kept beside the checkpoint."""
-    key = stage_key("train", _key(labels_path), setting, seed, steps, overrides)
+    key = _stage_key("train", _key(labels_path), setting, seed, steps, overrides)
     out = stage_dir(work, group, key)
 
     def body(tmp: Path) -> dict:
@@ -157,12 +195,12 @@ def train(
 def evaluate(
     work: str, group: str, run_dir: str, eval_task: str, seeds: list[int], videos: int
 ) -> dict:
-    out = stage_dir(work, group, stage_key("evaluate", _key(run_dir), eval_task, seeds, videos))
+    out = stage_dir(work, group, _stage_key("evaluate", _key(run_dir), eval_task, seeds, videos))
     return run_stage(out, lambda tmp: stages.evaluate_chunk(run_dir, eval_task, seeds, videos, tmp))
 
 
 def merge_evaluation(work: str, group: str, eval_task: str, parts: list[str]) -> dict:
-    out = stage_dir(work, group, stage_key("summary", eval_task, [_key(p) for p in parts]))
+    out = stage_dir(work, group, _stage_key("summary", eval_task, [_key(p) for p in parts]))
     return run_stage(out, lambda tmp: stages.merge_evaluation(eval_task, parts, tmp))
 
 

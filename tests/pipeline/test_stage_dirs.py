@@ -91,3 +91,20 @@ def test_chunks_and_profiles():
     assert cfg.train.steps == 7 and cfg.source.episodes == 3  # profile fields fill the rest
     with pytest.raises(ValueError, match="unknown task"):
         PipelineConfig(source={"kind": "sim", "tasks": ["juggling"]})
+
+
+def test_stage_keys_follow_the_code_they_depend_on(tmp_path, monkeypatch):
+    from csdw_core import runner
+
+    (tmp_path / "policy").mkdir()
+    (tmp_path / "policy" / "model.py").write_text("A = 1\n")
+    (tmp_path / "scoring.py").write_text("B = 1\n")
+    monkeypatch.setattr(runner, "_PACKAGE", tmp_path)
+    monkeypatch.setattr(runner, "STAGE_CODE", {"train": ("policy",), "score": ("scoring.py",)})
+    runner.code_version.cache_clear()
+    train0, score0 = runner.code_version("train"), runner.code_version("score")
+    (tmp_path / "policy" / "model.py").write_text("A = 2\n")
+    runner.code_version.cache_clear()
+    assert runner.code_version("train") != train0  # policy code changed: retrain
+    assert runner.code_version("score") == score0  # scoring untouched: keep its outputs
+    runner.code_version.cache_clear()
