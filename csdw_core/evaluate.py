@@ -411,7 +411,7 @@ def summarise(trials: pd.DataFrame, task: str, z: float = 1.96) -> dict[str, dic
     """stage -> {rate, ci_low, ci_high, successes, trials} from per-trial records."""
     out = {}
     for stage in TASK_STAGES[task]:
-        reached = trials[stage].astype(bool)
+        reached = trials[stage].astype("boolean").fillna(False).astype(bool)  # NaN: not reached
         k, n = int(reached.sum()), len(reached)
         lo, hi = wilson_interval(k, n, z)
         out[stage] = {

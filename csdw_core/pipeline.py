@@ -163,9 +163,33 @@ class EvalPlan(_Model):
     chunk: int = 5
     """Trials per mapped evaluation task."""
 
+    @pydantic.field_validator("trials")
+    @classmethod
+    def _trials(cls, v: dict[str, int] | int) -> dict[str, int] | int:
+        counts = v.values() if isinstance(v, dict) else [v]
+        if any(c < 1 for c in counts):
+            raise ValueError("trial counts must be >= 1")
+        return v
+
+    @pydantic.field_validator("chunk")
+    @classmethod
+    def _chunk(cls, v: int) -> int:
+        if v < 1:
+            raise ValueError("chunk must be >= 1")
+        return v
+
+    @pydantic.field_validator("videos")
+    @classmethod
+    def _videos(cls, v: int) -> int:
+        if v < 0:
+            raise ValueError("videos must be >= 0")
+        return v
+
     def trials_for(self, task: str) -> int:
         if isinstance(self.trials, dict):
-            return self.trials.get(task, 10)
+            if task not in self.trials:
+                raise ConfigError(f"no trial count for task {task}", field="evaluation.trials")
+            return self.trials[task]
         return self.trials
 
 

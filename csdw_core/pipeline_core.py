@@ -125,9 +125,6 @@ def score_dataset(
     _check_channels(calib, channels, root)
     n = len(episodes) if episodes is not None else info.num_episodes
     parts: list[dict[str, np.ndarray]] = []
-    train = set(calib.episodes)
-    train_scores: list[np.ndarray] = []
-    all_scores: list[np.ndarray] = []
     with progress_bar("score", n, enabled=progress) as advance:
         for ep in source():
             fs = score_episode(ep, calib, cfg)
@@ -140,16 +137,10 @@ def score_dataset(
             for col in WEIGHT_COLUMNS:
                 part[col] = np.asarray(getattr(fs, col), dtype=np.float64)
             parts.append(part)
-            all_scores.append(part["score"])
-            if ep.episode_index in train:
-                train_scores.append(part["score"])
             advance(1)
-    threshold = hybrid_threshold(train_scores or all_scores, cfg.hybrid_percentile)
     table = pd.DataFrame({k: np.concatenate([p[k] for p in parts]) for k in parts[0]})
-    table["hybrid"] = hybrid_mask(
-        table["score"].to_numpy(), threshold, positive_only=cfg.hybrid_positive_only
-    )
     table = table.sort_values(INDEX, kind="stable").reset_index(drop=True)
+    threshold = mark_hybrid(table, calib, cfg)
     table.attrs.update(
         threshold=float(threshold),
         gamma=float(cfg.gamma),
@@ -157,6 +148,21 @@ def score_dataset(
         config_hash=cfg.config_hash(),
     )
     return table
+
+
+def mark_hybrid(table: pd.DataFrame, calib: Calibration, cfg: CsdwConfig) -> float:
+    """Set ``table["hybrid"]`` in place; return the threshold.
+
+    The threshold is ``cfg.hybrid_percentile`` of the scores of the
+    calibration's training episodes in ``table`` (of all its frames when none of
+    them is there); ``hybrid = score >= threshold`` (and ``score > 0`` with
+    ``cfg.hybrid_positive_only``).
+    """
+    scores = table["score"].to_numpy(dtype=np.float64)
+    train = table[EPISODE_INDEX].isin(set(calib.episodes)).to_numpy()
+    threshold = hybrid_threshold([scores[train] if train.any() else scores], cfg.hybrid_percentile)
+    table["hybrid"] = hybrid_mask(scores, threshold, positive_only=cfg.hybrid_positive_only)
+    return float(threshold)
 
 
 def label_dataset(

@@ -25,6 +25,7 @@ from typing import Any, Protocol
 import pandas as pd
 
 from csdw_core import stages
+from csdw_core.errors import ConfigError
 from csdw_core.pipeline import (
     SUCCESS,
     LeRobotSource,
@@ -88,7 +89,8 @@ def simulate(work: str, group: str, seeds: list[int], controller: dict) -> dict:
 def ingest(work: str, group: str, source: dict, files: list[str], topic_map: str | None) -> dict:
     """MCAP files (or a LeRobot source) -> a LeRobot v3 dataset."""
     if source["kind"] == "lerobot":
-        key = _stage_key("ingest", source, Path(source["root"]))
+        cmap = source["channel_map"]
+        key = _stage_key("ingest", source, Path(source["root"]), cmap and Path(cmap))
         out = stage_dir(work, group, key)
         return run_stage(
             out,
@@ -100,7 +102,9 @@ def ingest(work: str, group: str, source: dict, files: list[str], topic_map: str
                 tmp,
             ),
         )
-    key = _stage_key("ingest", source, files, *[Path(f) for f in files], Path(topic_map or ""))
+    if topic_map is None:
+        raise ConfigError("MCAP ingest needs a topic map", field="source.topic_map")
+    key = _stage_key("ingest", source, files, *[Path(f) for f in files], Path(topic_map))
     out = stage_dir(work, group, key)
     return run_stage(
         out,
@@ -116,7 +120,9 @@ def ingest(work: str, group: str, source: dict, files: list[str], topic_map: str
 
 
 def calibrate(work: str, group: str, dataset: str, scoring: dict, cmap: str | None) -> dict:
-    out = stage_dir(work, group, _stage_key("calibrate", _key(dataset), scoring, cmap))
+    out = stage_dir(
+        work, group, _stage_key("calibrate", _key(dataset), scoring, cmap and _key(cmap))
+    )
     return run_stage(out, lambda tmp: stages.calibrate(dataset, scoring, cmap, tmp))
 
 

@@ -142,19 +142,12 @@ def merge_scores(
     from csdw_core.calibration import Calibration
     from csdw_core.config import CsdwConfig
     from csdw_core.io.weights_io import write_weights
-    from csdw_core.scoring import hybrid_mask, hybrid_threshold
+    from csdw_core.pipeline_core import mark_hybrid
 
     cfg = CsdwConfig(**scoring)
-    calib = Calibration.load(calibration)
     frame = pd.concat([pd.read_parquet(p) for p in chunks], ignore_index=True)
     frame = frame.sort_values("index", kind="stable").reset_index(drop=True)
-    train = frame[frame["episode_index"].isin(calib.episodes)]
-    if train.empty:
-        train = frame
-    threshold = hybrid_threshold([train["score"].to_numpy()], cfg.hybrid_percentile)
-    frame["hybrid"] = hybrid_mask(
-        frame["score"].to_numpy(), threshold, positive_only=cfg.hybrid_positive_only
-    )
+    threshold = mark_hybrid(frame, Calibration.load(calibration), cfg)
     path = out / "weights.parquet"
     write_weights(
         path,

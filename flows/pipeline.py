@@ -191,7 +191,7 @@ class MlflowHooks:
         t.end_run(run)
 
     def task_done(self, task_name: str) -> None:
-        self.tracker.end_run(self.task_runs[task_name])
+        self.tracker.end_run(self.task_runs.pop(task_name))
 
     def report_done(self, report: dict) -> None:
         for path in report["files"]:
@@ -203,9 +203,10 @@ class MlflowHooks:
         )
 
     def finish(self, status: str) -> None:
+        """End the pipeline run, and any task run still open (a task that failed)."""
         for run in self.task_runs.values():
-            if status != "FINISHED":
-                self.tracker.end_run(run, status)
+            self.tracker.end_run(run, status)
+        self.task_runs.clear()
         self.tracker.end_run(self.pipeline_run, status)
 
 

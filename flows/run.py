@@ -44,7 +44,9 @@ def main(argv: list[str] | None = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument(
-        "--profile", default="small", help=f"one of {sorted(PROFILES)} (default small)"
+        "--profile",
+        default=None,
+        help=f"one of {sorted(PROFILES)} (default: the config file's, else small)",
     )
     parser.add_argument(
         "--config", type=Path, help="PipelineConfig as YAML or JSON (profile fields below it)"
@@ -59,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
 
-    overrides: dict = {"profile": args.profile}
+    overrides: dict = {} if args.profile is None else {"profile": args.profile}
     for spec in args.set:
         overrides = deep_merge(overrides, _override(spec))
     if args.report_dir:
@@ -71,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
             data = deep_merge(read_mapping(args.config), overrides)
             config = load_pipeline_config(None, **data)
         else:
-            config = load_pipeline_config(None, **overrides)
+            config = load_pipeline_config(None, **{"profile": "small", **overrides})
     except CsdwError as exc:
         print(f"error ({type(exc).__name__}): {exc}", file=sys.stderr)
         return exc.exit_code

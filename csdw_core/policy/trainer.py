@@ -275,13 +275,19 @@ def fit(
     key = _resume_key(cfg, training_set.setting)
     meta_path = out / "train_config.json"
     if out.exists() and overwrite:
-        shutil.rmtree(out)
+        # Replace the run, but keep its inputs (labels built for it by `csdw train`).
+        for p in out.iterdir():
+            if p.name not in RUN_INPUT_FILES:
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
     if out.exists() and any(p.name not in RUN_INPUT_FILES for p in out.iterdir()):
         if not meta_path.is_file():
             raise OutputExistsError(
                 f"{out} exists and is not a training run; pass --overwrite", file=out
             )
-        stored = json.loads(meta_path.read_text())
+        try:
+            stored = json.loads(meta_path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"{meta_path} is not valid JSON: {exc}", file=meta_path) from exc
         if stored.get("resume_key") != key:
             raise ConfigError(
                 f"{out} holds a run with another setting or config; use a new --out or --overwrite",

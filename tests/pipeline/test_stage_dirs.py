@@ -108,3 +108,31 @@ def test_stage_keys_follow_the_code_they_depend_on(tmp_path, monkeypatch):
     assert runner.code_version("train") != train0  # policy code changed: retrain
     assert runner.code_version("score") == score0  # scoring untouched: keep its outputs
     runner.code_version.cache_clear()
+
+
+@pytest.mark.parametrize(
+    ("evaluation", "field"),
+    [
+        ({"trials": 0}, "evaluation.trials"),
+        ({"chunk": 0}, "evaluation.chunk"),
+        ({"videos": -1}, "evaluation.videos"),
+    ],
+)
+def test_bad_evaluation_plans_name_the_field(evaluation, field):
+    from csdw_core.errors import ConfigError
+    from csdw_core.pipeline import load_pipeline_config
+
+    with pytest.raises(ConfigError) as info:
+        load_pipeline_config(None, profile="tiny", evaluation=evaluation)
+    assert info.value.field == field
+
+
+def test_unreadable_config_file_is_a_config_error(tmp_path):
+    from csdw_core.errors import ConfigError
+    from csdw_core.pipeline import load_pipeline_config
+
+    bad = tmp_path / "p.yaml"
+    bad.write_bytes(b"\xff\xfe\x00binary")
+    with pytest.raises(ConfigError) as info:
+        load_pipeline_config(bad)
+    assert info.value.file == str(bad)
