@@ -234,6 +234,7 @@ def train(
         "final_loss": float(result.final_loss),
         "samples_per_s": float(result.samples_per_s),
         "resumed_from": -1 if result.resumed_from is None else int(result.resumed_from),
+        "config": config.model_dump(mode="json"),
     }
 
 

@@ -151,16 +151,12 @@ class MlflowHooks:
             parent=self.task_runs[task_name],
             tags={"csdw.setting": setting, "csdw.seed": str(seed), "csdw.task": task_name},
         )
-        from csdw_core.policy.configuration import TrainConfig
-
-        plan = self.config.train
-        resolved = TrainConfig(**{**plan.overrides, "steps": plan.steps, "seed": seed})
         t.log_params(
             run,
             {
                 "setting": setting,
                 "seed": seed,
-                **flatten(resolved.model_dump(mode="json"), "train."),
+                **flatten(trained["config"], "train."),
                 **flatten(self.config.scoring_config().model_dump(mode="json"), "scoring."),
             },
         )
