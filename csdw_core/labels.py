@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from csdw_core.calibration import Calibration
+from csdw_core.calibration_model import Calibration
 from csdw_core.errors import DatasetError
 from csdw_core.scoring import hybrid_mask
 

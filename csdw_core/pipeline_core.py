@@ -10,21 +10,11 @@ and return tables; the CLI and the flows write them with
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 
 from csdw_core.calibration import Calibration, calibrate
 from csdw_core.channels import ChannelMap, PairedChannels
@@ -44,29 +34,8 @@ from csdw_core.errors import ChannelMapError, DatasetError
 from csdw_core.io.lerobot_io import iter_episode_frames, paired_episodes, read_info
 from csdw_core.io.weights_io import LabelTable
 from csdw_core.labels import build_targets
+from csdw_core.progress import progress_bar
 from csdw_core.scoring import hybrid_mask, hybrid_threshold, score_episode
-
-_stderr = Console(stderr=True)
-
-
-@contextlib.contextmanager
-def progress_bar(
-    description: str, total: int, *, enabled: bool = True
-) -> Iterator[Callable[[int], None]]:
-    """A rich progress bar on stderr; yields ``advance(n)``. A no-op when disabled."""
-    if not enabled:
-        yield lambda n=1: None
-        return
-    columns = (
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-    )
-    with Progress(*columns, console=_stderr, transient=False) as bar:
-        task = bar.add_task(description, total=total)
-        yield lambda n=1: bar.advance(task, n)
 
 
 def calibrate_dataset(

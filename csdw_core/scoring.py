@@ -30,12 +30,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.ndimage import maximum_filter1d, uniform_filter1d
 
-from csdw_core.calibration import ChannelArrays, calibrated_streams, check_episode
+from csdw_core.calibration_model import ChannelArrays, calibrated_streams, check_episode
 from csdw_core.config import CsdwConfig
 from csdw_core.episodes import Episode
 
 if TYPE_CHECKING:
-    from csdw_core.calibration import Calibration
+    from csdw_core.calibration_model import Calibration
 
 
 @dataclass

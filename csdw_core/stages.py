@@ -93,11 +93,12 @@ def _ingested(report, out: Path) -> dict:
 def calibrate(dataset: str, scoring: dict[str, Any], channel_map: str | None, out: Path) -> dict:
     """calibration.json from the training episodes (all episodes of the dataset)."""
     from csdw_core.config import CsdwConfig
+    from csdw_core.io.calibration_io import save_calibration
     from csdw_core.pipeline_core import calibrate_dataset
 
     calib, _ = calibrate_dataset(dataset, CsdwConfig(**scoring), channel_map, progress=False)
     path = out / "calibration.json"
-    calib.save(path)
+    save_calibration(calib, path)
     return {
         "calibration": path,
         "k_bar": float(calib.k_bar),
@@ -118,13 +119,13 @@ def score_chunk(
     out: Path,
 ) -> dict:
     """Frame scores of some episodes -> ``out/scores.parquet`` (the threshold comes later)."""
-    from csdw_core.calibration import Calibration
     from csdw_core.config import CsdwConfig
+    from csdw_core.io.calibration_io import load_calibration
     from csdw_core.pipeline_core import score_dataset
 
     frame = score_dataset(
         dataset,
-        Calibration.load(calibration),
+        load_calibration(calibration),
         CsdwConfig(**scoring),
         channel_map=channel_map,
         episodes=list(episodes),
@@ -139,15 +140,15 @@ def merge_scores(
     chunks: Sequence[str], calibration: str, scoring: dict[str, Any], out: Path
 ) -> dict:
     """weights.parquet: all frames, Hybrid at the score percentile of the training episodes."""
-    from csdw_core.calibration import Calibration
     from csdw_core.config import CsdwConfig
+    from csdw_core.io.calibration_io import load_calibration
     from csdw_core.io.weights_io import write_weights
     from csdw_core.pipeline_core import mark_hybrid
 
     cfg = CsdwConfig(**scoring)
     frame = pd.concat([pd.read_parquet(p) for p in chunks], ignore_index=True)
     frame = frame.sort_values("index", kind="stable").reset_index(drop=True)
-    threshold = mark_hybrid(frame, Calibration.load(calibration), cfg)
+    threshold = mark_hybrid(frame, load_calibration(calibration), cfg)
     path = out / "weights.parquet"
     write_weights(
         path,
@@ -181,15 +182,15 @@ def labels(
     out: Path,
 ) -> dict:
     """labels.parquet: the Command, State and Hybrid targets of every frame."""
-    from csdw_core.calibration import Calibration
     from csdw_core.config import CsdwConfig
+    from csdw_core.io.calibration_io import load_calibration
     from csdw_core.io.weights_io import read_weights, write_label_table
     from csdw_core.pipeline_core import label_dataset
 
     frame, meta = read_weights(weights)
     table = label_dataset(
         dataset,
-        Calibration.load(calibration),
+        load_calibration(calibration),
         CsdwConfig(**scoring),
         frame,
         float(meta["threshold"]),

@@ -95,13 +95,14 @@ def calibrate_cmd(
     overwrite: OverwriteOpt = False,
 ) -> None:
     """Calibrate every paired channel (ranges, polarity, response time, noise floor, rate)."""
+    from csdw_core.io.calibration_io import save_calibration
     from csdw_core.pipeline_core import calibrate_dataset
 
     _refuse_existing(out, overwrite)
     cfg = _config(config)
     eps = _episodes(dataset_root, episodes)
     calib, _ = calibrate_dataset(dataset_root, cfg, channel_map, eps)
-    calib.save(out, overwrite=overwrite)
+    save_calibration(calib, out, overwrite=overwrite)
     active = [c.name for c in calib.channels if c.active]
     console.print(
         f"calibrated {len(calib.channels)} channels ({len(active)} active) on "
@@ -124,12 +125,12 @@ def score_cmd(
     overwrite: OverwriteOpt = False,
 ) -> None:
     """Score every frame: X, E, r, C_r, C_l, C_e, score, weight w_t and the Hybrid mask."""
-    from csdw_core.calibration import Calibration
+    from csdw_core.io.calibration_io import load_calibration
     from csdw_core.io.weights_io import write_weights
     from csdw_core.pipeline_core import score_dataset
 
     _refuse_existing(out, overwrite)
-    calib = Calibration.load(calibration)
+    calib = load_calibration(calibration)
     cfg = _config(config)
     eps = _episodes(dataset_root, episodes)
     table = score_dataset(dataset_root, calib, cfg, channel_map, eps)
@@ -192,9 +193,10 @@ def plot_episode_cmd(
         )
     command, state = ep.command, ep.state
     if calibration is not None:
-        from csdw_core.calibration import Calibration, calibrated_streams
+        from csdw_core.calibration_model import calibrated_streams
+        from csdw_core.io.calibration_io import load_calibration
 
-        calib = Calibration.load(calibration)
+        calib = load_calibration(calibration)
         command, state = calibrated_streams(command, state, calib.arrays())
     plot_episode(
         command,

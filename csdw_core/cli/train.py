@@ -98,8 +98,8 @@ def _build_labels(dataset, weights, calibration, channel_map, csdw_config, out, 
     """labels.parquet from the dataset + calibration + weights, kept in the run directory."""
     if calibration is None:
         raise ConfigError("pass --labels, or --calibration to build the labels", field="labels")
-    from csdw_core.calibration import Calibration
     from csdw_core.config import CsdwConfig
+    from csdw_core.io.calibration_io import load_calibration
     from csdw_core.io.weights_io import read_labels, read_weights, write_label_table
     from csdw_core.pipeline_core import label_dataset
 
@@ -113,7 +113,7 @@ def _build_labels(dataset, weights, calibration, channel_map, csdw_config, out, 
         )
     table = label_dataset(
         dataset,
-        Calibration.load(calibration),
+        load_calibration(calibration),
         CsdwConfig.from_file(str(csdw_config) if csdw_config else None),
         frame,
         float(meta["threshold"]),

@@ -13,8 +13,8 @@ import pyarrow.parquet as pq
 import pytest
 from lerobot_builders import make_lerobot_dataset, tracking_episode
 
-from csdw_core.calibration import Calibration
 from csdw_core.cli import run_app
+from csdw_core.io.calibration_io import load_calibration
 from csdw_core.io.weights_io import WEIGHTS_COLUMNS, read_weights
 
 NAMES = ["left_shoulder", "left_elbow", "left_gripper", "right_shoulder"]
@@ -55,7 +55,7 @@ def test_calibrate_score_plot_end_to_end(dataset, tmp_path, capsys):
         ["calibrate", dataset, "--out", calib_path, "--episodes", "0-3", "--config", cfg], capsys
     )
     assert rc == 0, err
-    calib = Calibration.load(calib_path)
+    calib = load_calibration(calib_path)
     assert calib.names == NAMES
     assert calib.episodes == [0, 1, 2, 3]
     assert [c.gripper for c in calib.channels] == [False, False, True, False]
@@ -130,7 +130,7 @@ def test_v21_and_leader_follower_with_map(tmp_path, capsys):
     )
     rc, _, err = _run(["calibrate", root, "--out", out, "--channel-map", cmap], capsys)
     assert rc == 0, err
-    assert Calibration.load(out).names == leader
+    assert load_calibration(out).names == leader
     weights = tmp_path / "w.parquet"
     rc, _, err = _run(["score", root, "--calibration", out, "--out", weights], capsys)
     assert rc == 2 and "channel map is required" in err  # scoring needs the same map

@@ -8,9 +8,10 @@ import pydantic
 import pytest
 import synthetic as syn
 
-from csdw_core.calibration import Calibration, calibrate
+from csdw_core.calibration import calibrate
 from csdw_core.config import CsdwConfig
 from csdw_core.errors import ConfigError, OutputExistsError
+from csdw_core.io.calibration_io import load_calibration, save_calibration
 
 
 def test_defaults_follow_design():
@@ -73,11 +74,11 @@ def test_calibration_roundtrip_and_atomic_save(tmp_path):
     cal = calibrate(eps, ["a", "b"], [False, False], 30.0, cfg)
     assert cal.config_hash == cfg.config_hash() and cal.episodes == [0, 1]
     path = tmp_path / "calibration.json"
-    cal.save(path)
-    assert Calibration.load(path) == cal
+    save_calibration(cal, path)
+    assert load_calibration(path) == cal
     with pytest.raises(OutputExistsError):
-        cal.save(path)
-    cal.save(path, overwrite=True)
+        save_calibration(cal, path)
+    save_calibration(cal, path, overwrite=True)
     assert [p.name for p in tmp_path.iterdir()] == ["calibration.json"]
 
 
@@ -89,7 +90,7 @@ def test_bad_calibration_file_is_config_error(tmp_path, text, match):
     path = tmp_path / "calibration.json"
     path.write_text(text)
     with pytest.raises(ConfigError, match=match) as info:
-        Calibration.load(path)
+        load_calibration(path)
     assert info.value.file == str(path)
     with pytest.raises(ConfigError, match="does not exist"):
-        Calibration.load(tmp_path / "missing.json")
+        load_calibration(tmp_path / "missing.json")
