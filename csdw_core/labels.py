@@ -13,14 +13,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from csdw_core.calibration_model import Calibration
 from csdw_core.errors import DatasetError
-from csdw_core.scoring import hybrid_mask
 
 
 @dataclass
@@ -76,8 +75,8 @@ def build_targets(
         is_gripper: ``(J,)`` gripper flags (grippers keep commands).
         calib: the calibration (channel ``j`` = ``calib.channels[j]``).
         score: ``(T,)`` frame scores.
-        threshold: the Hybrid threshold (:func:`csdw_core.scoring.hybrid_threshold`).
-        positive_only: see :func:`csdw_core.scoring.hybrid_mask`.
+        threshold: the Hybrid threshold (:func:`training_threshold`).
+        positive_only: see :func:`hybrid_mask`.
         episode: episode index, for error messages.
 
     Returns:
@@ -130,3 +129,52 @@ def build_targets(
         hybrid=hybrid.astype(np.float32),
         hybrid_mask=mask,
     )
+
+
+# ---------------------------------------------------------------------------------------
+# the Hybrid rule (DESIGN 3.4): its one owner
+
+
+def training_threshold(
+    scores: np.ndarray, episode_index: np.ndarray, train_episodes: Sequence[int], percentile: float
+) -> float:
+    """The Hybrid threshold of a scored dataset: ``percentile`` of its training frames' scores.
+
+    Args:
+        scores: ``(N,)`` frame scores.
+        episode_index: ``(N,)`` episode of each frame.
+        train_episodes: the calibration's training episodes; when none of them is among
+            the scored frames, every scored frame counts.
+        percentile: in [0, 100] (``CsdwConfig.hybrid_percentile``).
+    """
+    scores = np.asarray(scores, dtype=np.float64)
+    train = np.isin(np.asarray(episode_index), np.asarray(list(train_episodes), dtype=np.int64))
+    return hybrid_threshold([scores[train] if train.any() else scores], percentile)
+
+
+def hybrid_threshold(scores: Iterable[np.ndarray], percentile: float) -> float:
+    """The Hybrid threshold: ``percentile`` (default 60) of all training-frame scores.
+
+    Args:
+        scores: per-episode ``(T,)`` score arrays.
+        percentile: in [0, 100].
+    """
+    parts = [np.asarray(s, dtype=np.float64).ravel() for s in scores]
+    allv = np.concatenate(parts) if parts else np.zeros(0)
+    if allv.size == 0:
+        return 0.0
+    return float(np.percentile(allv, percentile))
+
+
+def hybrid_mask(score: np.ndarray, threshold: float, *, positive_only: bool = True) -> np.ndarray:
+    """``(T,)`` bool: frames that take command targets in the Hybrid setting.
+
+    ``score >= threshold``; with ``positive_only`` (``CsdwConfig.hybrid_positive_only``,
+    default) frames scoring exactly 0 keep State targets even when the threshold is 0,
+    so a dataset where most frames score 0 does not turn Hybrid into Command.
+    """
+    score = np.asarray(score)
+    mask = score >= threshold
+    if positive_only:
+        mask &= score > 0
+    return mask

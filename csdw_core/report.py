@@ -13,9 +13,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from csdw_core.constants import SETTINGS, TASK_STAGES
+from csdw_core.constants import TASK_STAGES
 from csdw_core.evaluate import wilson_interval
 from csdw_core.figures import serialised
+from csdw_core.settings import get_setting, setting_names
 
 PAPER_TRIALS = {"cable_insertion": 35, "connector_mating": 30, "package_transfer": 30}
 """Real-robot trials per setting in the paper's Table 1."""
@@ -56,7 +57,6 @@ STAGE_TITLES = {
     "pickup": "Pickup",
     "placement": "Placement",
 }
-SETTING_TITLES = {"state": "State", "command": "Command", "hybrid": "Hybrid", "csdw": "CSDW"}
 
 
 @dataclass(frozen=True)
@@ -94,7 +94,7 @@ def pool_trials(trials: pd.DataFrame) -> dict[tuple[str, str, str], Cell]:
 def table1_frame(cells: Mapping[tuple[str, str, str], Cell], tasks: Sequence[str]) -> pd.DataFrame:
     """Long table: one row per (setting, task, stage) with ours, interval, paper."""
     rows = []
-    for setting in SETTINGS:
+    for setting in setting_names():
         for task in tasks:
             for i, stage in enumerate(TASK_STAGES[task]):
                 cell = cells.get((task, setting, stage))
@@ -155,11 +155,12 @@ def table1_markdown(df: pd.DataFrame, tasks: Sequence[str], *, title: str = "") 
         + " |",
         "|---|" + "|".join(sub[1:]) + "|",
     ]
-    for setting in SETTINGS:
+    for setting in setting_names():
         rows = df[df.setting == setting]
         if rows.empty:
             continue
-        ours, paper = [SETTING_TITLES[setting]], [SETTING_TITLES[setting]]
+        title = get_setting(setting).title
+        ours, paper = [title], [title]
         for task in tasks:
             for stage in TASK_STAGES[task]:
                 r = rows[(rows.task == task) & (rows.stage == stage)]
@@ -289,7 +290,7 @@ def plot_gains(df: pd.DataFrame, tasks: Sequence[str], out: Path) -> Path:
         final = TASK_STAGES[task][1]
         rates = {
             s: df[(df.setting == s) & (df.task == task) & (df.stage == final)]["rate"]
-            for s in SETTINGS
+            for s in setting_names()
         }
         rates = {s: float(v.iloc[0]) for s, v in rates.items() if len(v)}
         if "csdw" in rates and "command" in rates:

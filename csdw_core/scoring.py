@@ -23,7 +23,6 @@ cross an episode boundary)::
 
 from __future__ import annotations
 
-from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -315,31 +314,3 @@ def score_episode(ep: Episode, calib: Calibration, cfg: CsdwConfig) -> FrameScor
     u, s = calibrated_streams(ep.command, ep.state, arrays)
     pooled = _pooled(channel_scores_arrays(u, s, arrays, cfg), arrays, cfg)
     return frame_scores_from_pooled(pooled["X"], pooled["E"], pooled["r"], calib, cfg)
-
-
-def hybrid_threshold(scores: Iterable[np.ndarray], percentile: float) -> float:
-    """The Hybrid threshold: ``percentile`` (default 60) of all training-frame scores.
-
-    Args:
-        scores: per-episode ``(T,)`` score arrays.
-        percentile: in [0, 100].
-    """
-    parts = [np.asarray(s, dtype=np.float64).ravel() for s in scores]
-    allv = np.concatenate(parts) if parts else np.zeros(0)
-    if allv.size == 0:
-        return 0.0
-    return float(np.percentile(allv, percentile))
-
-
-def hybrid_mask(score: np.ndarray, threshold: float, *, positive_only: bool = True) -> np.ndarray:
-    """``(T,)`` bool: frames that take command targets in the Hybrid setting.
-
-    ``score >= threshold``; with ``positive_only`` (``CsdwConfig.hybrid_positive_only``,
-    default) frames scoring exactly 0 keep State targets even when the threshold is 0,
-    so a dataset where most frames score 0 does not turn Hybrid into Command.
-    """
-    score = np.asarray(score)
-    mask = score >= threshold
-    if positive_only:
-        mask &= score > 0
-    return mask

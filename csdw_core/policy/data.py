@@ -1,6 +1,6 @@
 """Training examples of one supervision setting: observation at frame t, chunk targets t..t+H-1.
 
-For a setting of :data:`csdw_core.constants.SETTINGS` the targets are
+For a setting of the registry :mod:`csdw_core.settings` (the paper's four below) the targets are
 
 =========  =============================================  ==================
 setting    chunk targets (``action`` in the batch)         target weight
@@ -30,27 +30,18 @@ import torch
 
 from csdw_core.constants import (
     ACTION,
-    ACTION_COMMAND,
-    ACTION_HYBRID,
-    ACTION_STATE,
     EPISODE_INDEX,
     FRAME_INDEX,
     INDEX,
     OBS_ENV_STATE,
     OBS_STATE,
-    SETTINGS,
 )
 from csdw_core.errors import ConfigError, DatasetError
 from csdw_core.io.weights_io import LabelTable
+from csdw_core.policy.chunks import chunk_positions, chunk_weights
 from csdw_core.policy.modeling import ACTION_IS_PAD, ACTION_WEIGHT, NormStats
+from csdw_core.settings import get_setting
 
-TARGET_COLUMN = {
-    "state": ACTION_STATE,
-    "command": ACTION_COMMAND,
-    "hybrid": ACTION_HYBRID,
-    "csdw": ACTION_COMMAND,
-}
-"""Which labels column supplies the chunk targets of each setting."""
 TARGET_INDEX = "target_index"
 """Batch key: ``(B, H)`` global frame index ``q_bn`` of each target (clipped at the episode end)."""
 
@@ -59,7 +50,7 @@ class TrainingSet:
     """In-memory chunked training examples of one setting.
 
     Args:
-        setting: one of ``SETTINGS``.
+        setting: a registered setting (:func:`csdw_core.settings.get_setting`).
         chunk_size: ``H``.
         episode_index, index, frame_index: ``(N,)`` keys of each row (frame), rows
             grouped by episode and in frame order.
@@ -80,10 +71,7 @@ class TrainingSet:
         targets: np.ndarray,
         weight: np.ndarray,
     ) -> None:
-        if setting not in SETTINGS:
-            raise ConfigError(
-                f"setting must be one of {SETTINGS}, got {setting!r}", field="setting"
-            )
+        get_setting(setting)
         self.setting = setting
         self.chunk_size = int(chunk_size)
         self.episode_index = np.asarray(episode_index, dtype=np.int64)
@@ -108,7 +96,6 @@ class TrainingSet:
         if len(np.unique(self.episode_index[starts])) != len(starts):
             raise DatasetError("rows of an episode must be contiguous", field=EPISODE_INDEX)
         self.episode_end = np.repeat(ends, np.diff(np.r_[starts, n]))
-        self._offsets = np.arange(self.chunk_size, dtype=np.int64)
 
     def __len__(self) -> int:
         return len(self.index)
@@ -130,10 +117,7 @@ class TrainingSet:
     def chunk_rows(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rows of the chunk targets ``(B, H)`` (clipped at the episode end) and ``is_pad (B, H)``."""
         rows = np.asarray(rows, dtype=np.int64)
-        r = rows[:, None] + self._offsets[None, :]
-        end = self.episode_end[rows][:, None]
-        is_pad = r > end
-        return np.minimum(r, end), is_pad
+        return chunk_positions(rows, self.episode_end[rows], self.chunk_size)
 
     def get_batch(self, rows: np.ndarray | Sequence[int]) -> dict[str, torch.Tensor]:
         """The batch for example rows ``(B,)``.
@@ -151,9 +135,7 @@ class TrainingSet:
             batch[key] = x.float() / 255.0 if x.dtype == torch.uint8 else x.float()
         batch[ACTION] = torch.from_numpy(self.targets[r])
         batch[ACTION_IS_PAD] = torch.from_numpy(is_pad)
-        batch[ACTION_WEIGHT] = torch.from_numpy(
-            np.where(is_pad, 0.0, self.weight[r]).astype(np.float32)
-        )
+        batch[ACTION_WEIGHT] = torch.from_numpy(chunk_weights(self.weight, r, is_pad))
         batch[INDEX] = torch.from_numpy(self.index[rows])
         batch[TARGET_INDEX] = torch.from_numpy(self.index[r])
         return batch
@@ -244,20 +226,21 @@ def build_training_set(
         labels: labels (:class:`LabelTable`, labels.parquet, or a DataFrame with ``index`` and
             list columns ``action.command``/``action.state``/``action.hybrid``).
         weights: weights table (``index``, ``weight``); required for ``csdw`` only.
-        setting: one of ``SETTINGS``.
+        setting: a registered setting (:func:`csdw_core.settings.get_setting`).
         chunk_size: ``H``.
         episodes: the training split (None = every episode yielded).
         obs_keys: observation features to keep when present.
     """
-    if setting not in SETTINGS:
-        raise ConfigError(f"setting must be one of {SETTINGS}, got {setting!r}", field="setting")
-    column = TARGET_COLUMN[setting]
+    spec = get_setting(setting)
+    column = spec.target
     lab_index, lab_targets, lab_file = _label_lookup(labels, column, setting)
     wt = None
     wt_file = None
-    if setting == "csdw":
+    if spec.weighted:
         if weights is None:
-            raise ConfigError("setting 'csdw' needs the weights (weights.parquet)", field="weights")
+            raise ConfigError(
+                f"setting {setting!r} needs the weights (weights.parquet)", field="weights"
+            )
         wt, wt_file = _weight_lookup(weights)
     wanted = None if episodes is None else set(int(e) for e in episodes)
 

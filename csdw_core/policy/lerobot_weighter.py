@@ -48,6 +48,7 @@ from lerobot.utils.sample_weighting import SampleWeighter
 
 from csdw_core.constants import EPISODE_INDEX, INDEX
 from csdw_core.errors import DatasetError
+from csdw_core.policy.chunks import chunk_positions, chunk_weights
 
 ACTION_IS_PAD = "action_is_pad"
 
@@ -90,10 +91,10 @@ class CSDWSampleWeighter(SampleWeighter):
                 "weights must be finite and >= 0", file=file, episode=bad, field="weight"
             )
         size = int(idx.max()) + 1
-        self._weight = torch.zeros(size, dtype=torch.float32)
+        self._weight = np.zeros(size, dtype=np.float32)
         self._known = torch.zeros(size, dtype=torch.bool)
-        self._end = torch.full((size,), -1, dtype=torch.int64)
-        self._weight[idx] = torch.from_numpy(w)
+        self._end = np.full(size, -1, dtype=np.int64)
+        self._weight[idx] = w
         self._known[idx] = True
         frame = pd.DataFrame({"i": idx, "e": ep})
         for e, g in frame.groupby("e"):
@@ -109,7 +110,6 @@ class CSDWSampleWeighter(SampleWeighter):
         self.chunk_size = int(chunk_size)
         self.device = torch.device(device)
         self._file = file
-        self._offsets = torch.arange(self.chunk_size, dtype=torch.int64)
         self._stats = {
             "type": "csdw",
             "num_frames": len(idx),
@@ -131,12 +131,13 @@ class CSDWSampleWeighter(SampleWeighter):
             raise DatasetError(
                 f"no weight for frame index {int(missing[0])}", file=self._file, field=INDEX
             )
-        q = index[:, None] + self._offsets[None, :]
-        end = self._end[index][:, None]
-        pad = q > end
+        known = index.numpy()
+        q, pad = chunk_positions(known, self._end[known], self.chunk_size)
         if ACTION_IS_PAD in batch:
-            pad = pad | torch.as_tensor(batch[ACTION_IS_PAD]).cpu().bool().reshape(pad.shape)
-        w = torch.where(pad, torch.zeros(()), self._weight[torch.minimum(q, end)])
+            extra = torch.as_tensor(batch[ACTION_IS_PAD]).cpu().bool().reshape(pad.shape)
+            pad = pad | extra.numpy()
+        w = torch.from_numpy(chunk_weights(self._weight, q, pad))
+        pad = torch.from_numpy(pad)
         valid = w[~pad]
         stats = {
             "mean_weight": float(valid.mean()) if valid.numel() else 0.0,

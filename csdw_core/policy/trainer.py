@@ -46,6 +46,7 @@ from csdw_core.policy.configuration import TrainConfig
 from csdw_core.policy.data import TrainingSet, load_training_set
 from csdw_core.policy.loss import weighted_flow_loss
 from csdw_core.policy.modeling import ACTION_IS_PAD, ACTION_WEIGHT, FlowMatchingPolicy
+from csdw_core.settings import get_setting
 
 Callback = Callable[[int, dict[str, float]], None]
 
@@ -127,7 +128,7 @@ def training_step(
     use_bf16 = cfg.bf16 and device.type == "cuda"
     with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=use_bf16):
         per_target = policy.compute_loss(batch, generator=g)
-    weights = batch[ACTION_WEIGHT] if training_set.setting == "csdw" else None
+    weights = batch[ACTION_WEIGHT] if get_setting(training_set.setting).weighted else None
     loss = weighted_flow_loss(per_target.float(), weights, batch[ACTION_IS_PAD])
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
@@ -420,7 +421,7 @@ def train(
         dataset_root: LeRobot dataset directory.
         labels: labels.parquet (or its DataFrame) from ``csdw_core.labels``.
         weights: weights.parquet (or DataFrame); used by ``csdw`` only.
-        setting: one of ``csdw_core.constants.SETTINGS``.
+        setting: a registered setting (:mod:`csdw_core.settings`).
         out_dir: run directory (resumed when it holds the same run).
         config: hyperparameters shared by every setting (default :class:`TrainConfig`).
         callback: metrics sink ``callback(step, {"train/loss": ..., ...})``.

@@ -2,87 +2,82 @@
 
 * Command replay: the demonstration's recorded commands, from the same seed.
 * State-as-Action replay: arm targets = the measured positions ``d_j`` frames
-  later (``d_j`` = the channel's response time), grippers keep their commands,
-  as the State setting's labels are built (DESIGN.md section 3.4).
+  later (``d_j`` = the channel's response time), grippers keep their commands:
+  the State setting's labels (DESIGN.md section 3.4), built by the core's own
+  calibration and label functions, not a copy of them.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from csdw_core.sim.config import SimConfig
+from csdw_core.sim.config import COMMAND_HZ, SimConfig
+
+if TYPE_CHECKING:
+    from csdw_core.config import CsdwConfig
 
 GRIPPER_COLS = (6, 13)
 """Gripper channels of the 14-channel robot vector."""
 
 
-def response_lags(
-    commands: np.ndarray, states: np.ndarray, k_max: int = 30, min_range: float = 1e-3
-) -> np.ndarray:
-    """Per-channel response time ``k_j`` (frames) by normalised cross-correlation.
+def calibrate_demo(commands: np.ndarray, states: np.ndarray, cfg: CsdwConfig | None = None):
+    """The core's calibration (DESIGN.md section 3.1) of one demonstration's ``(T, 14)`` streams.
 
-    The lag in ``[1, k_max]`` that maximises the correlation of the demeaned
-    command ``u_t`` with the later state ``s_{t+k}`` (DESIGN.md section 3.1).
-    Channels that barely move (range below ``min_range``) get the median lag.
-
-    Args:
-        commands: ``(T, J)`` commands.
-        states: ``(T, J)`` measured states.
-        k_max: the largest lag tried.
-        min_range: channels with a smaller command range count as static.
-
-    Returns:
-        ``(J,)`` int lags.
+    The same rule the pipeline applies to a dataset (response time = the lag at
+    which the state has caught up with the command, per-stream ranges, polarity),
+    so open-loop replays and the State setting's labels agree by construction.
     """
+    from csdw_core.calibration import calibrate
+    from csdw_core.config import CsdwConfig
+    from csdw_core.episodes import Episode
+
     u = np.asarray(commands, dtype=float)
     s = np.asarray(states, dtype=float)
     if u.ndim != 2 or u.shape != s.shape:
         raise ValueError(f"commands and states must both be (T, J), got {u.shape} and {s.shape}")
-    t, j = u.shape
-    k_max = max(1, min(k_max, t - 2))
-    lags = np.zeros(j, dtype=int)
-    active = np.ptp(u, axis=0) > min_range
-    for c in range(j):
-        if not active[c]:
-            continue
-        best, best_k = -np.inf, 1
-        for k in range(1, k_max + 1):
-            a = u[: t - k, c] - u[: t - k, c].mean()
-            b = s[k:, c] - s[k:, c].mean()
-            den = np.sqrt((a * a).sum() * (b * b).sum())
-            r = (a * b).sum() / den if den > 0 else -np.inf
-            if r > best:
-                best, best_k = r, k
-        lags[c] = best_k
-    fill = int(np.median(lags[active])) if active.any() else 1
-    lags[~active] = fill
-    return lags
+    names = [f"channel_{j}" for j in range(u.shape[1])]
+    grippers = [j in GRIPPER_COLS for j in range(u.shape[1])]
+    return calibrate([Episode(0, u, s)], names, grippers, COMMAND_HZ, cfg or CsdwConfig())
 
 
-def state_as_action(demo, lags: np.ndarray | None = None) -> np.ndarray:
-    """State-as-Action targets of a demonstration: ``(T, 14)``.
+def response_lags(commands: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """Per-channel response time ``k_j`` (frames) of one demonstration: ``(J,)`` ints."""
+    calib = calibrate_demo(commands, states)
+    return np.array([c.response_frames for c in calib.channels], dtype=int)
+
+
+def state_as_action(demo, calib=None) -> np.ndarray:
+    """State-as-Action targets of a demonstration: ``(T, 14)``, as the State setting's labels.
 
     Arm channel ``j`` at frame ``t`` gets the measured position at frame
-    ``min(t + d_j, T - 1)``; gripper channels keep the commands.
+    ``min(t + d_j, T - 1)`` (``d_j`` its response time); grippers (and channels
+    that never move) keep the commands: :func:`csdw_core.labels.build_targets`.
 
     Args:
         demo: anything with ``commands`` and ``states`` ``(T, 14)`` arrays
             (a :class:`csdw_core.sim.teleop.Demo`).
-        lags: ``(14,)`` response times in frames; estimated from the demo if None.
+        calib: the calibration to take ``d_j`` from (default: the demo's own,
+            :func:`calibrate_demo`).
     """
+    from csdw_core.labels import build_targets
+
     u = np.asarray(demo.commands, dtype=float)
     s = np.asarray(demo.states, dtype=float)
-    if lags is None:
-        lags = response_lags(u, s)
-    lags = np.asarray(lags, dtype=int)
-    t = u.shape[0]
-    out = u.copy()
-    idx = np.arange(t)
-    for c in range(u.shape[1]):
-        if c in GRIPPER_COLS:
-            continue
-        out[:, c] = s[np.minimum(idx + lags[c], t - 1), c]
-    return out
+    calib = calib or calibrate_demo(u, s)
+    j = u.shape[1]
+    targets = build_targets(
+        u,
+        s,
+        list(range(j)),
+        list(range(j)),
+        [c in GRIPPER_COLS for c in range(j)],
+        calib,
+        np.zeros(len(u)),
+        np.inf,
+    )
+    return targets.state.astype(float)
 
 
 def replay(
@@ -99,7 +94,6 @@ def replay(
     last one is held for ``hold_s`` seconds (within the time limit).
     """
     from csdw_core.sim import make_env
-    from csdw_core.sim.config import COMMAND_HZ
 
     actions = np.asarray(actions, dtype=float)
     if actions.ndim != 2 or actions.shape[1] != 14:

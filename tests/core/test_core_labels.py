@@ -9,8 +9,8 @@ import synthetic as syn
 from csdw_core.calibration import calibrate
 from csdw_core.config import CsdwConfig
 from csdw_core.errors import DatasetError
-from csdw_core.labels import build_targets
-from csdw_core.scoring import hybrid_mask, hybrid_threshold, score_episode
+from csdw_core.labels import build_targets, hybrid_mask, hybrid_threshold
+from csdw_core.scoring import score_episode
 
 K = 3
 

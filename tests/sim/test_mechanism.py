@@ -56,7 +56,7 @@ def test_state_as_action_fails_insertion_command_succeeds(task):
         assert cmd["full_insertion"], f"command replay failed seed {seed}"
         lags = response_lags(demo.commands, demo.states)
         assert 2 <= int(np.median(lags)) <= 8  # response time of a compliant, delayed arm
-        saa = replay(task, seed, state_as_action(demo, lags), cfg, hold_s=1.0)
+        saa = replay(task, seed, state_as_action(demo), cfg, hold_s=1.0)
         saa_full += saa["full_insertion"]
     assert saa_full <= 1, f"State-as-Action seated the part in {saa_full} of {len(seeds)} seeds"
 
