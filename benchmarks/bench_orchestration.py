@@ -2,9 +2,9 @@
 
 Both runs start from empty work directories in fresh Python processes (same
 import costs), on the same profile: the baseline calls
-:func:`csdw_core.runner.run_direct` (no Prefect, no MLflow); the measured run
+:func:`csdw_core.pipeline.driver.run_direct` (no Prefect, no MLflow); the measured run
 calls flow ``csdw`` with an ephemeral Prefect API and a sqlite MLflow store.
-Both execute the same stage sequence (:func:`csdw_core.runner.drive`), so the
+Both execute the same stage sequence (:func:`csdw_core.pipeline.driver.drive`), so the
 ratio is what Prefect's task runs, the temporary API and MLflow logging cost.
 The two runs must also produce identical trial outcomes.
 
@@ -32,7 +32,7 @@ from csdw_core.pipeline import PipelineConfig
 cfg = PipelineConfig(**json.loads(sys.argv[2]))
 t = time.perf_counter()
 if sys.argv[1] == "direct":
-    from csdw_core.runner import run_direct
+    from csdw_core.pipeline.driver import run_direct
     run_direct(cfg)
 else:
     from flows.pipeline import full_pipeline

@@ -16,8 +16,9 @@ field                       default (DESIGN 3)       literal reading (paper)
 ``episode_end``             ``unscored``             ``cut``
 ==========================  =======================  ===========================
 
-The config is frozen and forbids unknown keys; :meth:`CsdwConfig.config_hash` is
-the short, stable key that MLflow params and the Prefect cache use.
+The config is frozen and forbids unknown keys. :meth:`CsdwConfig.config_hash` is
+the short, stable hash stored with ``calibration.json``, ``weights.parquet`` and
+``labels.parquet`` (their provenance); pipeline stage keys hash the whole config.
 """
 
 from __future__ import annotations
@@ -120,10 +121,3 @@ class CsdwConfig(BaseModel):
         """A stable 12-hex-digit sha256 of the resolved config (all fields, sorted keys)."""
         text = json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()[:12]
-
-    @classmethod
-    def from_file(cls, path: str | None = None, **overrides: object) -> CsdwConfig:
-        """Load from an optional YAML/JSON file plus overrides; a bad value raises ``ConfigError`` naming the field."""
-        from csdw_core.io.configs import load_model
-
-        return load_model(cls, path, **overrides)

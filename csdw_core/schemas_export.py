@@ -12,14 +12,14 @@ import sys
 from pathlib import Path
 
 MODELS = {
-    "pipeline_config": "csdw_core.pipeline:PipelineConfig",
+    "pipeline_config": "csdw_core.pipeline.config:PipelineConfig",
     "csdw_config": "csdw_core.config:CsdwConfig",
     "channel_map": "csdw_core.channels:ChannelMap",
     "topic_map": "csdw_core.ingest.topic_map:TopicMap",
     "sim_config": "csdw_core.sim.config:SimConfig",
     "policy_config": "csdw_core.policy.configuration:PolicyConfig",
     "train_config": "csdw_core.policy.configuration:TrainConfig",
-    "calibration": "csdw_core.calibration:Calibration",
+    "calibration": "csdw_core.calibration_model:Calibration",
 }
 """File stem -> ``module:Model`` of each exported schema."""
 

@@ -3,10 +3,10 @@
 (No ``from __future__ import annotations`` here: the served flow resolves its
 parameter model from real annotations when the runner loads it by file path.)
 
-The stage sequence is :func:`csdw_core.runner.drive`; this module only supplies
+The stage sequence is :func:`csdw_core.pipeline.driver.drive`; this module only supplies
 the two things that make it a Prefect flow with MLflow tracking:
 
-- :class:`PrefectExecutor`: each keyed stage of :data:`csdw_core.runner.KEYED`
+- :class:`PrefectExecutor`: each keyed stage of :data:`csdw_core.pipeline.driver.STAGES`
   becomes a Prefect task (``simulate``, ``ingest``, ...); per-episode and
   per-trial work goes through ``task.map``; only the I/O stages (simulate,
   ingest) retry. Caching is the stage directories' (input fingerprint + config
@@ -25,23 +25,32 @@ from prefect.artifacts import create_markdown_artifact
 from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import ProcessPoolTaskRunner, ThreadPoolTaskRunner
 
-from csdw_core import runner
-from csdw_core.pipeline import PipelineConfig, flatten
+from csdw_core.pipeline import driver
+from csdw_core.pipeline.config import PipelineConfig
+from csdw_core.pipeline.stages.base import StageParams, StageResult
+from csdw_core.pipeline.store import flatten
 from flows.tracking import PIPELINE_EXPERIMENT, Tracker
 
 IO_STAGES = ("simulate", "ingest")
 """Stages that only read and write files: the only ones that retry."""
 
+
+def _stage_task(stage: str, work: str, group: str, params: StageParams, label: str) -> StageResult:
+    """One stage run (``label`` names the task run, e.g. ``train cable_insertion csdw seed 0``)."""
+    return driver.execute(stage, work, group, params)
+
+
 TASKS = {
     name: task(
-        fn,
+        _stage_task,
         name=name,
+        task_run_name="{label}",
         cache_policy=NO_CACHE,
         persist_result=False,
         retries=2 if name in IO_STAGES else 0,
         retry_delay_seconds=2,
     )
-    for name, fn in runner.KEYED.items()
+    for name in driver.STAGES
 }
 """One Prefect task per keyed stage."""
 
@@ -68,14 +77,22 @@ def make_task_runner(config: PipelineConfig):
 class PrefectExecutor:
     """Stages as Prefect task runs on the flow's task runner."""
 
-    def call(self, stage: str, *args: Any) -> dict:
-        return TASKS[stage](*args)
+    def run(self, stage: str, work: str, group: str, params: StageParams) -> StageResult:
+        return TASKS[stage](stage, work, group, params, driver.task_label(stage, group, params))
 
-    def map(self, stage: str, *args: Any, mapped: Sequence[int]) -> list[dict]:
+    def map(
+        self, stage: str, work: str, group: str, params: Sequence[StageParams]
+    ) -> list[StageResult]:
         from prefect.utilities.annotations import unmapped
 
-        wrapped = [a if i in mapped else unmapped(a) for i, a in enumerate(args)]
-        return [f.result() for f in TASKS[stage].map(*wrapped)]
+        futures = TASKS[stage].map(
+            stage=unmapped(stage),
+            work=unmapped(work),
+            group=unmapped(group),
+            params=list(params),
+            label=[driver.task_label(stage, group, p) for p in params],
+        )
+        return [f.result() for f in futures]
 
 
 class MlflowHooks:
@@ -112,7 +129,9 @@ class MlflowHooks:
             self.task_runs[task_name], flatten(self.config.model_dump(mode="json"))
         )
 
-    def stage_done(self, task_name: str, stage: str, result: dict, params: dict | None) -> None:
+    def stage_done(
+        self, task_name: str, stage: str, result: StageResult, params: dict[str, Any] | None
+    ) -> None:
         t = self.tracker
         run = t.start_run(
             self._exp(task_name),
@@ -120,23 +139,17 @@ class MlflowHooks:
             parent=self.task_runs[task_name],
             tags={"csdw.stage": stage, "csdw.task": task_name},
         )
-        if stage == "simulate":
-            from csdw_core.sim.config import SimConfig
-
-            params = {
-                **params,
-                "controller": SimConfig(**params.get("controller", {})).model_dump(mode="json"),
-            }
         if params:
             t.log_params(run, flatten(params))
-        t.log_metrics(run, _scalars(result))
-        for key in ("report", "calibration", "weights", "labels"):
-            if key in result:
-                t.log_artifact(run, result[key])
-        for fig in result.get("figures", []):
-            t.log_artifact(run, fig, "figures")
+        metrics = result.metrics()
+        localisation = getattr(result, "localisation", None)
+        if localisation is not None:
+            metrics |= {f"loc_{k}": v for k, v in localisation.model_dump().items()}
+        t.log_metrics(run, metrics)
+        for path in result.artifacts():
+            t.log_artifact(run, path, "figures" if stage == "diagnostics" else None)
         if stage == "ingest":
-            dataset = str(result["dataset"])
+            dataset = str(result.dataset)
             digest = Path(dataset).parent.name
             self.datasets[task_name] = (dataset, digest)
             t.log_dataset(run, f"{task_name}-demos", dataset, digest, "training")
@@ -156,11 +169,11 @@ class MlflowHooks:
             {
                 "setting": setting,
                 "seed": seed,
-                **flatten(trained["config"], "train."),
-                **flatten(self.config.scoring_config().model_dump(mode="json"), "scoring."),
+                **flatten(trained.config.model_dump(mode="json"), "train."),
+                **flatten(self.config.scoring.model_dump(mode="json"), "scoring."),
             },
         )
-        history = Path(trained["history"])
+        history = Path(trained.history)
         if history.exists():
             losses = pd.read_csv(history)
             rows = [
@@ -168,32 +181,32 @@ class MlflowHooks:
                 for _, r in losses.iterrows()
             ]
             t.log_metric_history(run, rows)
-        t.log_metrics(run, {f"train/{k}": v for k, v in _scalars(trained).items()})
+        t.log_metrics(run, {f"train/{k}": v for k, v in trained.metrics().items()})
         if task_name in self.datasets:
             dataset, digest = self.datasets[task_name]
             t.log_dataset(run, f"{task_name}-demos", dataset, digest, "training")
-        t.log_artifact(run, trained["run_dir"], "checkpoint")
+        t.log_artifact(run, trained.run_dir, "checkpoint")
         if summary is not None:
             metrics = {}
-            for stage, s in summary["stages"].items():
+            for stage, s in summary.stages.items():
                 for k in ("rate", "ci_low", "ci_high", "trials", "successes"):
                     metrics[f"eval/{stage}/{k}"] = s[k]
             t.log_metrics(run, metrics)
-            t.log_artifact(run, summary["trials"], "eval")
-            t.log_artifact(run, summary["summary"], "eval")
+            for path in summary.artifacts():
+                t.log_artifact(run, path, "eval")
             for e in evals:
-                for v in e.get("videos", []):
+                for v in e.videos:
                     t.log_artifact(run, v, "eval/videos")
         t.end_run(run)
 
     def task_done(self, task_name: str) -> None:
         self.tracker.end_run(self.task_runs.pop(task_name))
 
-    def report_done(self, report: dict) -> None:
-        for path in report["files"]:
+    def report_done(self, report) -> None:
+        for path in report.files:
             self.tracker.log_artifact(self.pipeline_run, path, "report")
         create_markdown_artifact(
-            report["markdown"],
+            report.markdown,
             key="csdw-table",
             description="Stage success per task and supervision setting",
         )
@@ -206,28 +219,21 @@ class MlflowHooks:
         self.tracker.end_run(self.pipeline_run, status)
 
 
-def _scalars(result: dict) -> dict[str, float]:
-    out = {
-        k: float(v)
-        for k, v in result.items()
-        if isinstance(v, int | float) and not isinstance(v, bool)
-    }
-    out["cached"] = float(bool(result.get("cached")))
-    return out
-
-
 @flow(name="csdw-stages", log_prints=True)
 def pipeline_body(config: PipelineConfig) -> dict:
     """Every stage for every task of ``config``, tracked in MLflow."""
     tracker = Tracker()
     hooks = MlflowHooks(config, tracker)
     try:
-        report = runner.drive(config, PrefectExecutor(), hooks)
+        report = driver.drive(config, PrefectExecutor(), hooks)
     except BaseException:
         hooks.finish("FAILED")
         raise
     hooks.finish("FINISHED")
-    return report | {"pipeline_run_id": hooks.pipeline_run, "tracking_uri": tracker.tracking_uri}
+    return report.model_dump(mode="json") | {
+        "pipeline_run_id": hooks.pipeline_run,
+        "tracking_uri": tracker.tracking_uri,
+    }
 
 
 @flow(name="csdw", log_prints=True)

@@ -6,6 +6,7 @@ so that ``csdw --help`` stays fast and one broken stage cannot break the others.
 
 from __future__ import annotations
 
+import tempfile
 from pathlib import Path
 from typing import Annotated
 
@@ -75,8 +76,9 @@ def _episodes(root: Path, spec: str | None) -> list[int] | None:
 
 def _config(path: Path | None):
     from csdw_core.config import CsdwConfig
+    from csdw_core.io.configs import load_model
 
-    return CsdwConfig.from_file(str(path) if path is not None else None)
+    return load_model(CsdwConfig, path)
 
 
 @app.command("calibrate")
@@ -95,21 +97,26 @@ def calibrate_cmd(
     overwrite: OverwriteOpt = False,
 ) -> None:
     """Calibrate every paired channel (ranges, polarity, response time, noise floor, rate)."""
-    from csdw_core.io.calibration_io import save_calibration
-    from csdw_core.pipeline_core import calibrate_dataset
+    from csdw_core.cli.stage_io import run_stage_to_file
+    from csdw_core.pipeline.stages import calibrate
 
     _refuse_existing(out, overwrite)
     cfg = _config(config)
     eps = _episodes(dataset_root, episodes)
-    calib, _ = calibrate_dataset(dataset_root, cfg, channel_map, eps)
-    save_calibration(calib, out, overwrite=overwrite)
-    active = [c.name for c in calib.channels if c.active]
-    console.print(
-        f"calibrated {len(calib.channels)} channels ({len(active)} active) on "
-        f"{len(calib.episodes)} episodes, k_bar={calib.k_bar} frames -> {out}"
+    params = calibrate.Params(
+        dataset=dataset_root,
+        scoring=cfg,
+        channel_map=channel_map,
+        episodes=None if eps is None else tuple(eps),
+        progress=True,
     )
-    if calib.inactive:
-        console.print(f"inactive channels: {', '.join(calib.inactive)}")
+    res = run_stage_to_file(calibrate, params, out, overwrite=overwrite)
+    console.print(
+        f"calibrated {res.channels} channels ({res.channels - res.inactive_channels} active) on "
+        f"{res.training_episodes} episodes, k_bar={res.k_bar:g} frames -> {out}"
+    )
+    if res.inactive:
+        console.print(f"inactive channels: {', '.join(res.inactive)}")
 
 
 @app.command("score")
@@ -125,29 +132,30 @@ def score_cmd(
     overwrite: OverwriteOpt = False,
 ) -> None:
     """Score every frame: X, E, r, C_r, C_l, C_e, score, weight w_t and the Hybrid mask."""
-    from csdw_core.io.calibration_io import load_calibration
-    from csdw_core.io.weights_io import write_weights
-    from csdw_core.pipeline_core import score_dataset
+    from csdw_core.cli.stage_io import run_stage_to_file
+    from csdw_core.pipeline.stages import score, weights
 
     _refuse_existing(out, overwrite)
-    calib = load_calibration(calibration)
     cfg = _config(config)
     eps = _episodes(dataset_root, episodes)
-    table = score_dataset(dataset_root, calib, cfg, channel_map, eps)
-    write_weights(out, table, overwrite=overwrite, **table.attrs)
-    w = table["weight"].to_numpy()
-    console.print(
-        f"scored {len(table)} frames of {table['episode_index'].nunique()} episodes: "
-        f"median w={float(_median(w)):.3f}, {float((w > 1.2).mean()):.1%} with w>1.2, "
-        f"hybrid threshold {table.attrs['threshold']:.4f} "
-        f"({float(table['hybrid'].mean()):.1%} command targets) -> {out}"
+    params = score.Params(
+        dataset=dataset_root,
+        calibration=calibration,
+        scoring=cfg,
+        channel_map=channel_map,
+        episodes=None if eps is None else tuple(eps),
+        progress=True,
     )
-
-
-def _median(values) -> float:
-    import numpy as np
-
-    return float(np.median(values)) if len(values) else float("nan")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.scores.") as tmp:
+        scored = score.run(params, Path(tmp))
+        merged = weights.Params(parts=(scored.scores,), calibration=calibration, scoring=cfg)
+        res = run_stage_to_file(weights, merged, out, overwrite=overwrite)
+    console.print(
+        f"scored {scored.frames} frames: mean w={res.weight_mean:.3f}, "
+        f"{res.frac_weight_gt_1_2:.1%} with w>1.2, hybrid threshold {res.threshold:.4f} "
+        f"({res.hybrid_fraction:.1%} command targets) -> {out}"
+    )
 
 
 @app.command("plot-episode")

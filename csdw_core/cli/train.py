@@ -22,7 +22,12 @@ def train_cmd(
         typer.Option("--weights", help="weights.parquet from `csdw score` (frame weights w_t)."),
     ],
     setting: Annotated[
-        str, typer.Option("--setting", help=f"Supervision setting: one of {', '.join(SETTINGS)}.")
+        str,
+        typer.Option(
+            "--setting",
+            help=f"Supervision setting: one of {', '.join(SETTINGS)} (or one registered in "
+            "csdw_core.settings).",
+        ),
     ],
     out: Annotated[
         Path, typer.Option("--out", help="Run directory (resumed if it holds this run).")
@@ -71,9 +76,9 @@ def train_cmd(
     from csdw_core.io.configs import load_model
     from csdw_core.policy.configuration import TrainConfig
     from csdw_core.policy.trainer import train
+    from csdw_core.settings import get_setting
 
-    if setting not in SETTINGS:
-        raise ConfigError(f"--setting must be one of {SETTINGS}, got {setting!r}", field="setting")
+    get_setting(setting, field="--setting")
     eps = None
     if episodes is not None:
         from csdw_core.io.lerobot_io import parse_episode_spec, read_info
@@ -95,37 +100,45 @@ def train_cmd(
 
 
 def _build_labels(dataset, weights, calibration, channel_map, csdw_config, out, overwrite):
-    """labels.parquet from the dataset + calibration + weights, kept in the run directory."""
+    """labels.parquet from the dataset + calibration + weights (the pipeline's labels stage).
+
+    Built afresh every time (it is deterministic and cheap) and kept in the run
+    directory; a run directory holding labels built from other inputs is refused
+    unless ``--overwrite``, so a corrected rerun never trains on stale labels.
+    """
     if calibration is None:
         raise ConfigError("pass --labels, or --calibration to build the labels", field="labels")
-    from csdw_core.config import CsdwConfig
-    from csdw_core.io.calibration_io import load_calibration
-    from csdw_core.io.weights_io import read_labels, read_weights, write_label_table
-    from csdw_core.pipeline_core import label_dataset
+    import filecmp
+    import os
+    import tempfile
 
-    path = out / "labels.parquet"
-    if path.exists() and not overwrite:
-        return read_labels(path)  # a resumed run keeps the labels it started with
-    frame, meta = read_weights(weights)
-    if "threshold" not in meta:
-        raise ConfigError(
-            "weights metadata lacks csdw.threshold", file=weights, field="csdw.threshold"
-        )
-    table = label_dataset(
-        dataset,
-        load_calibration(calibration),
-        CsdwConfig.from_file(str(csdw_config) if csdw_config else None),
-        frame,
-        float(meta["threshold"]),
+    from csdw_core.config import CsdwConfig
+    from csdw_core.io.configs import load_model
+    from csdw_core.pipeline.stages import labels as labels_stage
+
+    params = labels_stage.Params(
+        dataset=dataset,
+        calibration=calibration,
+        weights=weights,
+        scoring=load_model(CsdwConfig, csdw_config),
         channel_map=channel_map,
+        progress=True,
     )
-    table.metadata.setdefault("threshold", float(meta["threshold"]))
+    path = out / labels_stage.FILE
     out.mkdir(parents=True, exist_ok=True)
-    try:
-        write_label_table(path, table, overwrite=overwrite)
-    except OutputExistsError:
-        pass
-    return table
+    with tempfile.TemporaryDirectory(dir=out, prefix=".labels.") as tmp:
+        built = labels_stage.run(params, Path(tmp)).labels
+        if path.exists() and not overwrite:
+            if not filecmp.cmp(built, path, shallow=False):
+                raise OutputExistsError(
+                    f"{path} holds labels built from other inputs (weights, calibration or "
+                    "config); use a new --out or --overwrite",
+                    file=path,
+                    field="labels",
+                )
+        else:
+            os.replace(built, path)
+    return path
 
 
 @app.command("evaluate")

@@ -26,7 +26,11 @@ DEFAULT_TASK = "teleoperated demonstration"
 
 
 def resolve_inputs(inputs: Iterable[str | Path]) -> list[Path]:
-    """Files, directories (their ``*.mcap``) and globs -> sorted unique MCAP paths.
+    """Files, directories (their ``*.mcap``) and globs -> unique MCAP paths, in the order given.
+
+    A directory's files and a glob's matches come sorted by name; a file named
+    twice keeps its first place. So the dataset's episode order is the order of
+    the inputs (the simulator's seed order), never an accident of directory names.
 
     Raises:
         IngestError: an input matches nothing, or nothing is left.
@@ -47,7 +51,7 @@ def resolve_inputs(inputs: Iterable[str | Path]) -> list[Path]:
                 f"input {item} matches no MCAP file", kind=E.NO_INPUT, file=str(item)
             )
         out.extend(found)
-    unique = sorted({f.resolve() for f in out})
+    unique = list(dict.fromkeys(f.resolve() for f in out))
     if not unique:
         raise McapIngestError("no input files given", kind=E.NO_INPUT)
     return unique

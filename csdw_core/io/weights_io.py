@@ -238,7 +238,7 @@ def write_labels(
 
 
 def write_label_table(path: str | Path, table: LabelTable, *, overwrite: bool = False) -> Path:
-    """Write a :class:`LabelTable` (e.g. from :func:`csdw_core.pipeline_core.label_dataset`)."""
+    """Write a :class:`LabelTable` (e.g. from the labels stage, :mod:`csdw_core.pipeline.stages.labels`)."""
     meta = dict(table.metadata)
     if "threshold" not in meta:
         raise DatasetError("label metadata lacks 'threshold'", file=path, field="csdw.threshold")

@@ -12,6 +12,7 @@ from csdw_core.calibration import calibrate
 from csdw_core.config import CsdwConfig
 from csdw_core.errors import ConfigError, OutputExistsError
 from csdw_core.io.calibration_io import load_calibration, save_calibration
+from csdw_core.io.configs import load_model
 
 
 def test_defaults_follow_design():
@@ -53,7 +54,7 @@ def test_bad_values_raise_naming_the_field(kwargs, field, tmp_path):
     path = tmp_path / "cfg.json"
     path.write_text(json.dumps(kwargs))
     with pytest.raises(ConfigError) as cerr:
-        CsdwConfig.from_file(str(path))
+        load_model(CsdwConfig, path)
     assert cerr.value.file == str(path)
     if field:
         assert cerr.value.field == field

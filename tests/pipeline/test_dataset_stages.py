@@ -9,9 +9,11 @@ from lerobot_builders import make_lerobot_dataset, tracking_episode
 
 from csdw_core.config import CsdwConfig
 from csdw_core.errors import ChannelMapError, DatasetError, OutputExistsError
+from csdw_core.io.calibration_io import load_calibration
 from csdw_core.io.lerobot_io import paired_episodes
-from csdw_core.io.weights_io import read_labels, write_label_table
-from csdw_core.pipeline_core import calibrate_dataset, label_dataset, score_dataset
+from csdw_core.io.weights_io import read_labels, read_weights, write_label_table, write_weights
+from csdw_core.pipeline.stages import calibrate, score, weights
+from csdw_core.pipeline.stages import labels as labels_stage
 from csdw_core.plots import plot_episode, plot_hybrid_timeline
 from csdw_core.scoring import score_episode
 
@@ -29,14 +31,28 @@ def scored(tmp_path_factory):
         names={"action": NAMES, "observation.state": NAMES},
     )
     cfg = CsdwConfig()
-    calib, channels = calibrate_dataset(root, cfg, episodes=[0, 1, 2], progress=False)
-    table = score_dataset(root, calib, cfg, progress=False)
-    return root, cfg, calib, channels, table, eps
+    work = tmp_path_factory.mktemp("stages")
+    for name in ("cal", "sc", "w"):
+        (work / name).mkdir()
+    cal = calibrate.run(
+        calibrate.Params(dataset=root, scoring=cfg, episodes=(0, 1, 2)), work / "cal"
+    )
+    channels, _ = paired_episodes(root)
+    sc = score.run(
+        score.Params(dataset=root, calibration=cal.calibration, scoring=cfg), work / "sc"
+    )
+    w = weights.run(
+        weights.Params(parts=(sc.scores,), calibration=cal.calibration, scoring=cfg), work / "w"
+    )
+    table, meta = read_weights(w.weights)
+    table.attrs.update(meta)
+    calib = load_calibration(cal.calibration)
+    return root, cfg, calib, channels, table, eps, cal.calibration, w.weights
 
 
 @pytest.mark.slow  # the module fixture builds, calibrates and scores a dataset
 def test_score_dataset_matches_score_episode(scored):
-    root, cfg, calib, _, table, _ = scored
+    root, cfg, calib, _, table, *_ = scored
     _, source = paired_episodes(root)
     for ep in source():
         fs = score_episode(ep, calib, cfg)
@@ -47,7 +63,7 @@ def test_score_dataset_matches_score_episode(scored):
 
 
 def test_threshold_uses_training_episodes_only(scored):
-    _, cfg, calib, _, table, _ = scored
+    _, cfg, calib, _, table, *_ = scored
     train = table[table["episode_index"].isin(calib.episodes)]["score"]
     assert table.attrs["threshold"] == pytest.approx(np.percentile(train, cfg.hybrid_percentile))
     assert table.attrs["config_hash"] == cfg.config_hash()
@@ -55,15 +71,17 @@ def test_threshold_uses_training_episodes_only(scored):
 
 
 def test_score_refuses_a_calibration_of_other_channels(scored, tmp_path):
-    _, cfg, calib, _, _, eps = scored
+    _, cfg, _, _, _, eps, calibration, _ = scored
     other = make_lerobot_dataset(tmp_path / "other", eps)  # default names joint_0..2
     with pytest.raises(ChannelMapError, match="channel map used to calibrate"):
-        score_dataset(other, calib, cfg, progress=False)
+        score.run(score.Params(dataset=other, calibration=calibration, scoring=cfg), tmp_path)
 
 
 def test_label_dataset_builds_all_frames(scored, tmp_path):
-    root, cfg, calib, _, table, eps = scored
-    labels = label_dataset(root, calib, cfg, table, table.attrs["threshold"], progress=False)
+    root, cfg, _, _, table, eps, calibration, wpath = scored
+    (tmp_path / "lab").mkdir()
+    params = labels_stage.Params(dataset=root, calibration=calibration, weights=wpath, scoring=cfg)
+    labels = read_labels(labels_stage.run(params, tmp_path / "lab").labels)
     n = sum(len(e["action"]) for e in eps)
     assert labels.targets["action.command"].shape == (n, 3)
     np.testing.assert_allclose(
@@ -79,14 +97,18 @@ def test_label_dataset_builds_all_frames(scored, tmp_path):
     back = read_labels(path)
     np.testing.assert_array_equal(back.index, labels.index)
     assert back.metadata["threshold"] == table.attrs["threshold"]
-    partial = table[table["episode_index"] != 1]
+    partial = tmp_path / "partial.parquet"
+    write_weights(partial, table[table["episode_index"] != 1], **table.attrs)
+    (tmp_path / "lab2").mkdir()
     with pytest.raises(DatasetError) as err:
-        label_dataset(root, calib, cfg, partial, 0.0, episodes=[0, 1], progress=False)
+        labels_stage.run(
+            params.model_copy(update={"weights": partial, "episodes": (0, 1)}), tmp_path / "lab2"
+        )
     assert err.value.episode == 1
 
 
 def test_plots_write_pngs_atomically(scored, tmp_path):
-    root, _, _, channels, table, _ = scored
+    root, _, _, channels, table, *_ = scored
     _, source = paired_episodes(root, episodes=[2])
     ep = next(iter(source()))
     rows = table[table["episode_index"] == 2]

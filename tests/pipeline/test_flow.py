@@ -29,7 +29,7 @@ REPO = Path(__file__).resolve().parents[2]
 TINY = {
     "profile": "tiny",
     "source": {"kind": "sim", "tasks": ["cable_insertion", "package_transfer"], "episodes": 2},
-    "train": {"steps": 12, "overrides": {"batch_size": 16}},
+    "train": {"steps": 12, "batch_size": 16},
     "evaluation": {"trials": 2, "videos": 0, "chunk": 1},
 }
 
@@ -69,17 +69,17 @@ def scored_dataset(tmp_path: Path) -> tuple[str, str, dict]:
     """(dataset root, calibration.json, scoring config) of three tracking episodes."""
     from lerobot_builders import make_lerobot_dataset, tracking_episode
 
-    from csdw_core import stages
     from csdw_core.config import CsdwConfig
+    from csdw_core.pipeline.stages import calibrate
 
     root = make_lerobot_dataset(
         tmp_path / "ds", [tracking_episode(90, 3, seed=s) for s in range(3)], fps=30
     )
-    scoring = CsdwConfig().model_dump(mode="json")
+    scoring = CsdwConfig()
     out = tmp_path / "calib"
     out.mkdir()
-    result = stages.calibrate(str(root), scoring, None, out)
-    return str(root), str(result["calibration"]), scoring
+    result = calibrate.run(calibrate.Params(dataset=root, scoring=scoring), out)
+    return str(root), str(result.calibration), scoring
 
 
 def _runs(client: MlflowClient, experiment: str):
@@ -119,16 +119,17 @@ def test_flow_logs_parent_and_child_runs(harness, mlflow_uri, tmp_path):
         by_name = {r.info.run_name: r for r in runs}
         (task_run,) = [r for r in runs if r.info.run_name.startswith(f"{task}__pipeline__")]
         assert task_run.data.tags["csdw.pipeline_run"] == parent.info.run_id
-        for stage in ("simulate", "ingest", "calibrate", "score", "labels"):
+        for stage in ("simulate", "ingest", "calibrate", "score", "diagnostics", "labels"):
             run = by_name[f"{task}__{stage}"]
             assert run.data.tags["mlflow.parentRunId"] == task_run.info.run_id
-        assert "controller.latency_ms" in by_name[f"{task}__simulate"].data.params
+        assert "sim.latency_ms" in by_name[f"{task}__simulate"].data.params
         assert "calibration.json" in _artifact_paths(
             client, by_name[f"{task}__calibrate"].info.run_id
         )
         score_artifacts = _artifact_paths(client, by_name[f"{task}__score"].info.run_id)
         assert "weights.parquet" in score_artifacts
-        assert any(p.endswith(".png") for p in score_artifacts)
+        figures = _artifact_paths(client, by_name[f"{task}__diagnostics"].info.run_id)
+        assert any(p.startswith("figures/") and p.endswith(".png") for p in figures)
         assert "labels.parquet" in _artifact_paths(client, by_name[f"{task}__labels"].info.run_id)
         for setting in ("state", "command", "hybrid", "csdw"):
             run = by_name[f"{task}__{setting}__0"]
@@ -174,23 +175,25 @@ def test_mapped_scoring_on_a_local_dask_cluster(harness, scored_dataset, tmp_pat
     from prefect import flow
 
     from csdw_core.pipeline import PipelineConfig
+    from csdw_core.pipeline.stages import score
     from flows.pipeline import PrefectExecutor, make_task_runner
 
     dataset, calibration, scoring = scored_dataset
-    episodes = [[0], [1], [2]]
+    params = [
+        score.Params(dataset=dataset, calibration=calibration, scoring=scoring, episodes=(e,))
+        for e in range(3)
+    ]
 
     def run(runner: str, work: Path) -> pd.DataFrame:
         cfg = PipelineConfig(profile="tiny", runner=runner, max_workers=2)
 
         @flow(task_runner=make_task_runner(cfg))
-        def mapped() -> list[dict]:
-            return PrefectExecutor().map(
-                "score", str(work), "t", dataset, calibration, scoring, None, episodes, mapped=[6]
-            )
+        def mapped() -> list:
+            return PrefectExecutor().map("score", str(work), "t", params)
 
         results = mapped()
-        assert [r["cached"] for r in results] == [False] * 3
-        return pd.concat([pd.read_parquet(r["scores"]) for r in results], ignore_index=True)
+        assert [r.cached for r in results] == [False] * 3
+        return pd.concat([pd.read_parquet(r.scores) for r in results], ignore_index=True)
 
     dask = run("dask", tmp_path / "dask")
     threads = run("thread", tmp_path / "threads")
@@ -259,7 +262,7 @@ def test_kill_during_training_then_rerun_resumes(tmp_path):
     )
     extra = {
         "source": {"tasks": ["package_transfer"]},
-        "train": {"settings": ["csdw"], "steps": 400, "overrides": {"checkpoint_every": 50}},
+        "train": {"settings": ["csdw"], "steps": 400, "checkpoint_every": 50},
     }
     killed_cfg = _config(tmp_path / "killed", **extra)
     clean_cfg = _config(tmp_path / "clean", **extra)

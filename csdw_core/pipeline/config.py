@@ -1,0 +1,319 @@
+"""``PipelineConfig``: everything one pipeline invocation does, built from the stage configs.
+
+Its fields are the stage configs themselves (``scoring: CsdwConfig``,
+``sim: SimConfig``, ``train: TrainingPlan`` (a ``TrainConfig`` plus settings and
+seeds), ``evaluation: EvalPlan``), so every knob is validated where it is
+defined, unknown keys are refused at every level, and the JSON Schema that
+Prefect checks at run creation carries the same bounds. A ``profile`` fills in
+every field it names; fields given explicitly win.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import pydantic
+from pydantic import BaseModel, ConfigDict, Field
+
+from csdw_core.config import CsdwConfig
+from csdw_core.constants import SETTINGS, TASKS
+from csdw_core.errors import ConfigError
+from csdw_core.pipeline.store import fingerprint
+from csdw_core.policy.configuration import TrainConfig
+from csdw_core.settings import setting_names
+from csdw_core.sim.config import SimConfig
+
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
+"""Source names become directory and experiment names: no separators, no ``..``."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True, frozen=True)
+
+
+def _counts(v: dict[str, int] | int, what: str) -> dict[str, int] | int:
+    counts = v.values() if isinstance(v, dict) else [v]
+    if any(c < 1 for c in counts):
+        raise ValueError(f"{what} counts must be >= 1")
+    return v
+
+
+class SimSource(_Model):
+    """Demonstrations recorded from the MuJoCo benchmark's scripted teleoperator."""
+
+    kind: Literal["sim"] = "sim"
+    tasks: tuple[str, ...] = TASKS
+    """Benchmark tasks to simulate (short names, csdw_core.constants.TASKS)."""
+    episodes: dict[str, Annotated[int, Field(ge=1)]] | Annotated[int, Field(ge=1)] = 20
+    """Demonstrations per task: one count for all, or a mapping task -> count."""
+    seed: int = Field(0, ge=0)
+    """Seed of the first demonstration; demo i uses seed + i."""
+
+    @pydantic.field_validator("tasks")
+    @classmethod
+    def _known_tasks(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        unknown = [t for t in v if t not in TASKS]
+        if unknown:
+            raise ValueError(f"unknown task(s) {unknown}; choose from {list(TASKS)}")
+        if not v:
+            raise ValueError("at least one task is needed")
+        return v
+
+    @pydantic.field_validator("episodes")
+    @classmethod
+    def _positive(cls, v: dict[str, int] | int) -> dict[str, int] | int:
+        return _counts(v, "episode")
+
+    def episodes_for(self, task: str) -> int:
+        if isinstance(self.episodes, dict):
+            if task not in self.episodes:
+                raise ConfigError(f"no episode count for task {task}", field="source.episodes")
+            return self.episodes[task]
+        return self.episodes
+
+    def seeds_for(self, task: str) -> list[int]:
+        """Demonstration seeds of ``task``."""
+        return list(range(self.seed, self.seed + self.episodes_for(task)))
+
+
+class McapSource(_Model):
+    """Raw teleop logs (one MCAP per demonstration) and the topic map that reads them."""
+
+    kind: Literal["mcap"] = "mcap"
+    name: str = Field("mcap", pattern=NAME_PATTERN)
+    """Name of this data source (the MLflow experiment is csdw/<name>)."""
+    paths: tuple[str, ...] = Field(..., min_length=1)
+    """MCAP files, directories or globs."""
+    topic_map: str
+    """Path of the topic map (YAML or JSON)."""
+    fps: int = Field(30, ge=1, le=1000)
+    """Frame rate of the dataset grid."""
+    task_text: str | None = None
+    """Task instruction stored with every frame."""
+    skip_bad: bool = False
+    """Ingest the good files and report the bad ones instead of failing."""
+    eval_task: str | None = None
+    """Benchmark task to evaluate policies in (None: no rollouts, as with a real robot)."""
+
+
+class LeRobotSource(_Model):
+    """An existing LeRobot dataset (codebase v2.1 or v3.0) with commands and states."""
+
+    kind: Literal["lerobot"] = "lerobot"
+    name: str = Field("lerobot", pattern=NAME_PATTERN)
+    """Name of this data source (the MLflow experiment is csdw/<name>)."""
+    root: str
+    """Local dataset root."""
+    command_key: str = "action"
+    """Feature holding the operator's commands."""
+    state_key: str = "observation.state"
+    """Feature holding the measured joint positions."""
+    channel_map: str | None = None
+    """Channel map (YAML/JSON) when command and state names differ."""
+    eval_task: str | None = None
+    """Benchmark task to evaluate policies in (None: no rollouts)."""
+
+
+Source = Annotated[SimSource | McapSource | LeRobotSource, Field(discriminator="kind")]
+
+
+class TrainingPlan(TrainConfig):
+    """What to train: settings x seeds; every other field is the shared :class:`TrainConfig`."""
+
+    settings: tuple[str, ...] = Field(SETTINGS, min_length=1)
+    """Supervision settings to train (registered in csdw_core.settings)."""
+    seeds: tuple[Annotated[int, Field(ge=0)], ...] = Field((0,), min_length=1)
+    """Training seeds; each (setting, seed) is one policy and one MLflow child run."""
+    steps: int = Field(2000, ge=1)
+    """Optimisation steps per training run."""
+
+    @pydantic.field_validator("settings")
+    @classmethod
+    def _known_settings(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        known = setting_names()
+        unknown = [s for s in v if s not in known]
+        if unknown:
+            raise ValueError(f"unknown setting(s) {unknown}; choose from {list(known)}")
+        if len(set(v)) != len(v):
+            raise ValueError(f"settings repeat: {list(v)}")
+        return v
+
+    @pydantic.model_validator(mode="after")
+    def _one_seed_field(self) -> TrainingPlan:
+        if self.seed != 0:
+            raise ValueError("set the training seeds with train.seeds, not train.seed")
+        return self
+
+    def run_config(self, seed: int) -> TrainConfig:
+        """The :class:`TrainConfig` of one training run (identical for every setting)."""
+        fields = self.model_dump(exclude={"settings", "seeds"})
+        return TrainConfig(**{**fields, "seed": seed})
+
+
+class EvalPlan(_Model):
+    """How to evaluate: rollouts with the same seeds for every setting (paired)."""
+
+    trials: dict[str, Annotated[int, Field(ge=1)]] | Annotated[int, Field(ge=1)] = 10
+    """Rollouts per task: one count for all, or task -> count."""
+    seed: int = Field(10_000, ge=0)
+    """Seed of the first trial (kept apart from demonstration seeds)."""
+    videos: int = Field(1, ge=0)
+    """MP4 videos of the first few trials per run (0: none)."""
+    video_settings: tuple[str, ...] = SETTINGS
+    """Settings whose runs record videos (a video costs about a minute of CPU)."""
+    chunk: int = Field(5, ge=1)
+    """Trials per mapped evaluation task."""
+
+    @pydantic.field_validator("trials")
+    @classmethod
+    def _trials(cls, v: dict[str, int] | int) -> dict[str, int] | int:
+        return _counts(v, "trial")
+
+    def trials_for(self, task: str) -> int:
+        if isinstance(self.trials, dict):
+            if task not in self.trials:
+                raise ConfigError(f"no trial count for task {task}", field="evaluation.trials")
+            return self.trials[task]
+        return self.trials
+
+    def seeds_for(self, task: str) -> list[int]:
+        """Trial seeds of ``task`` (the same for every setting and training seed)."""
+        return list(range(self.seed, self.seed + self.trials_for(task)))
+
+
+ProfileName = Literal["custom", "tiny", "small", "quick", "full"]
+
+
+class PipelineConfig(_Model):
+    """Everything one pipeline invocation does; the parameter of flow ``csdw``."""
+
+    profile: ProfileName = "custom"
+    """Preset this config starts from (tiny, small, quick, full); custom = none."""
+    source: Source = Field(default_factory=SimSource)
+    """Where demonstrations come from: sim, mcap or lerobot."""
+    scoring: CsdwConfig = Field(default_factory=CsdwConfig)
+    """Calibration, scoring and label config (DESIGN.md section 3)."""
+    sim: SimConfig = Field(default_factory=SimConfig)
+    """The simulator's controller and geometry: for demonstrations and for rollouts."""
+    train: TrainingPlan = Field(default_factory=TrainingPlan)
+    """Settings, seeds and the shared trainer/policy config."""
+    evaluation: EvalPlan = Field(default_factory=EvalPlan)
+    """Rollout trials and videos."""
+    work_dir: str = ".state/work"
+    """Stage outputs, keyed by input fingerprint and config hash (resume on rerun)."""
+    report_dir: str = "reports/latest"
+    """Where the final table and figures are written."""
+    runner: Literal["thread", "process", "dask"] = "thread"
+    """Prefect task runner: threads, processes, or a local Dask cluster."""
+    max_workers: int = Field(2, ge=1, le=256)
+    """Parallel task runs (threads or processes or Dask workers)."""
+    chunk_episodes: int = Field(50, ge=1)
+    """Episodes per mapped simulate / score task."""
+
+    @pydantic.model_validator(mode="before")
+    @classmethod
+    def _expand_profile(cls, data: Any) -> Any:
+        """A known ``profile`` fills every field it sets; given fields win.
+
+        A profile's ``source`` (simulated demonstrations) applies only when the
+        config's own source is simulated too: for MCAP or LeRobot data a profile
+        sets the training and evaluation budget and nothing else.
+        """
+        if not isinstance(data, dict) or data.get("profile", "custom") == "custom":
+            return data
+        name = data["profile"]
+        if name not in PROFILES:
+            return data  # the Literal reports the unknown name with the choices
+        preset = dict(PROFILES[name])
+        source = data.get("source")
+        kind = (
+            source.get("kind", "sim")
+            if isinstance(source, dict)
+            else getattr(source, "kind", "sim")
+        )
+        if kind != "sim":
+            preset.pop("source", None)
+        return deep_merge(preset, data)
+
+    def tasks(self) -> list[str]:
+        """Names of the data streams this config runs (sim tasks, or the source name)."""
+        if isinstance(self.source, SimSource):
+            return list(self.source.tasks)
+        return [self.source.name]
+
+    def eval_task(self, task: str) -> str | None:
+        """The benchmark task whose env evaluates policies of ``task`` (None: no rollouts)."""
+        if isinstance(self.source, SimSource):
+            return task
+        return self.source.eval_task
+
+    def channel_map(self) -> Path | None:
+        cmap = getattr(self.source, "channel_map", None)
+        return None if cmap is None else Path(cmap)
+
+    def config_hash(self) -> str:
+        return fingerprint(self.model_dump(mode="json"))
+
+
+PROFILES: dict[str, dict[str, Any]] = {
+    # The test suite's profile: two tasks, a handful of everything.
+    "tiny": {
+        "source": {"kind": "sim", "tasks": ["cable_insertion", "package_transfer"], "episodes": 3},
+        "train": {"settings": list(SETTINGS), "seeds": [0], "steps": 20},
+        "evaluation": {"trials": 2, "videos": 0, "chunk": 1},
+        "chunk_episodes": 2,
+    },
+    # `make run`: every task and setting, small enough for a coffee break.
+    "small": {
+        "source": {"kind": "sim", "tasks": list(TASKS), "episodes": 30},
+        "train": {"settings": list(SETTINGS), "seeds": [0], "steps": 4000, "num_threads": 1},
+        "evaluation": {"trials": 10, "videos": 1, "video_settings": ["csdw"], "chunk": 5},
+        "chunk_episodes": 10,
+    },
+    # `make reproduce-table1` (default): under 45 minutes on a 2-core CPU.
+    # 80 demos/task, 16k steps x batch 64 (~25 epochs of cable_insertion's 42k frames); one
+    # run without videos took 1223 s wall (~60 s per training run). One torch thread: on the
+    # shared 2-core machine two threads collapse to ~0.5-1k samples/s when another process
+    # holds a core (1 thread: ~16-18k samples/s).
+    "quick": {
+        "source": {"kind": "sim", "tasks": list(TASKS), "episodes": 80},
+        "train": {"settings": list(SETTINGS), "seeds": [0], "steps": 16000, "num_threads": 1},
+        "evaluation": {"trials": 30, "videos": 1, "video_settings": ["csdw"], "chunk": 10},
+        "chunk_episodes": 10,
+    },
+    # `make reproduce-table1 PROFILE=full`: the paper's demonstration and trial counts.
+    "full": {
+        "source": {
+            "kind": "sim",
+            "tasks": list(TASKS),
+            "episodes": {"cable_insertion": 482, "connector_mating": 1044, "package_transfer": 151},
+        },
+        "train": {"settings": list(SETTINGS), "seeds": [0, 1, 2], "steps": 20000},
+        "evaluation": {
+            "trials": {"cable_insertion": 35, "connector_mating": 30, "package_transfer": 30},
+            "videos": 2,
+            "chunk": 5,
+        },
+        "chunk_episodes": 50,
+    },
+}
+"""Named presets of PipelineConfig; ``PipelineConfig(profile="quick")`` expands one."""
+
+
+def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """``base`` updated recursively with ``override`` (new dicts; inputs unchanged)."""
+    out = dict(base)
+    for k, v in override.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def load_pipeline_config(path: str | Path | None = None, **overrides: Any) -> PipelineConfig:
+    """A PipelineConfig from a YAML/JSON file, with errors naming the field."""
+    from csdw_core.io.configs import load_model
+
+    return load_model(PipelineConfig, path, **overrides)

@@ -1,0 +1,326 @@
+"""The stage registry and the driver: which stage runs after which, keyed and resumable.
+
+:func:`drive` walks every task of a :class:`~csdw_core.pipeline.config.PipelineConfig`
+through the stages of :data:`STAGES` and writes the report. It runs each stage
+through an :class:`Executor` (inline here; Prefect tasks in ``flows/pipeline.py``)
+and tells a :class:`Hooks` object what each stage produced (nothing here; MLflow
+logging in the flow). So the Prefect flow and :func:`run_direct` (the
+orchestration benchmark's baseline) are the same sequence, not two copies.
+
+:func:`execute` is what one stage run is, everywhere: the stage's output
+directory from its key (:mod:`csdw_core.pipeline.store`), then the stage
+module's ``run`` inside :func:`~csdw_core.pipeline.store.run_stage`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from types import ModuleType
+from typing import Any, Protocol
+
+from csdw_core.pipeline import store
+from csdw_core.pipeline.config import PipelineConfig, SimSource
+from csdw_core.pipeline.stages import (
+    calibrate,
+    diagnostics,
+    evaluate,
+    ingest,
+    labels,
+    report,
+    score,
+    simulate,
+    summary,
+    train,
+    weights,
+)
+from csdw_core.pipeline.stages.base import StageParams, StageResult
+
+STAGES: dict[str, ModuleType] = {
+    m.NAME: m
+    for m in (
+        simulate,
+        ingest,
+        calibrate,
+        score,
+        weights,
+        diagnostics,
+        labels,
+        train,
+        evaluate,
+        summary,
+    )
+}
+"""The keyed stages by name (``report`` is not keyed: it always runs)."""
+
+
+def stage_dir(work: str | Path, group: str, stage: str, params: StageParams) -> Path:
+    """``work/<group>/<stage>-<key>``: the key covers the code, and the params by identity."""
+    mod = STAGES[stage]
+    key = store.stage_key(stage, store.code_version(tuple(mod.CODE)), store.keyed(params))
+    return Path(work) / group / key
+
+
+def execute(stage: str, work: str, group: str, params: StageParams) -> StageResult:
+    """Run one stage (or reuse its finished directory) and return its Result."""
+    mod = STAGES[stage]
+    out = stage_dir(work, group, stage, params)
+    return store.run_stage(
+        out, lambda tmp: mod.run(params, tmp), mod.Result, resumable=mod.RESUMABLE
+    )
+
+
+def task_label(stage: str, group: str, params: StageParams) -> str:
+    """What one stage run does, e.g. ``train cable_insertion csdw seed 0``."""
+    return f"{stage} {group} {STAGES[stage].label(params)}"
+
+
+class Executor(Protocol):
+    """Runs stages: ``run`` one, or ``map`` one over a list of Params."""
+
+    def run(self, stage: str, work: str, group: str, params: StageParams) -> Any: ...
+
+    def map(
+        self, stage: str, work: str, group: str, params: Sequence[StageParams]
+    ) -> list[Any]: ...
+
+
+class Hooks(Protocol):
+    """What the driver reports; the flow logs each to MLflow."""
+
+    def task_started(self, task: str) -> None: ...
+
+    def stage_done(
+        self, task: str, stage: str, result: StageResult, params: dict[str, Any] | None
+    ) -> None: ...
+
+    def policy_done(
+        self,
+        task: str,
+        setting: str,
+        seed: int,
+        trained: train.Result,
+        summary: summary.Result | None,
+        evals: list[evaluate.Result],
+    ) -> None: ...
+
+    def task_done(self, task: str) -> None: ...
+
+    def report_done(self, report: report.Result) -> None: ...
+
+
+class InlineExecutor:
+    """Every stage in this process, one after the other."""
+
+    def run(self, stage: str, work: str, group: str, params: StageParams) -> StageResult:
+        return execute(stage, work, group, params)
+
+    def map(
+        self, stage: str, work: str, group: str, params: Sequence[StageParams]
+    ) -> list[StageResult]:
+        return [execute(stage, work, group, p) for p in params]
+
+
+class NoHooks:
+    """Reports nothing."""
+
+    def task_started(self, task: str) -> None:
+        pass
+
+    def stage_done(self, task, stage, result, params) -> None:
+        pass
+
+    def policy_done(self, task, setting, seed, trained, summary, evals) -> None:
+        pass
+
+    def task_done(self, task: str) -> None:
+        pass
+
+    def report_done(self, report) -> None:
+        pass
+
+
+def _ingest_params(config: PipelineConfig, ex: Executor, hooks: Hooks, work: str, task: str):
+    """The ingest stage's input for ``task`` (simulating its demonstrations first)."""
+    source = config.source
+    if isinstance(source, SimSource):
+        results = ex.map(
+            "simulate",
+            work,
+            task,
+            [
+                simulate.Params(task=task, seeds=tuple(c), sim=config.sim)
+                for c in store.chunks(source.seeds_for(task), config.chunk_episodes)
+            ],
+        )
+        merged = simulate.merged(results)
+        hooks.stage_done(
+            task,
+            "simulate",
+            merged,
+            {"source": source.model_dump(mode="json"), "sim": config.sim.model_dump(mode="json")},
+        )
+        return ingest.McapInput(files=tuple(merged.files), topic_map=merged.topic_map, fps=30)
+    if source.kind == "mcap":
+        from csdw_core.ingest import resolve_inputs
+
+        return ingest.McapInput(
+            files=tuple(Path(p) for p in resolve_inputs(source.paths)),
+            topic_map=Path(source.topic_map),
+            fps=source.fps,
+            task_text=source.task_text,
+            skip_bad=source.skip_bad,
+        )
+    return ingest.LeRobotInput(
+        root=Path(source.root),
+        command_key=source.command_key,
+        state_key=source.state_key,
+        channel_map=config.channel_map(),
+    )
+
+
+def drive(config: PipelineConfig, ex: Executor, hooks: Hooks) -> report.Result:
+    """Run every stage of every task of ``config``; returns the report."""
+    from csdw_core.io.lerobot_io import read_info
+
+    work = str(Path(config.work_dir).resolve())
+    scoring = config.scoring
+    cmap = config.channel_map()
+    policies: list[report.PolicyTrials] = []
+    localisations: dict[str, diagnostics.Localisation] = {}
+    for task in config.tasks():
+        hooks.task_started(task)
+        source = _ingest_params(config, ex, hooks, work, task)
+        ing = ex.run("ingest", work, task, ingest.Params(source=source))
+        hooks.stage_done(task, "ingest", ing, config.source.model_dump(mode="json"))
+        dataset = ing.dataset
+
+        cal = ex.run(
+            "calibrate",
+            work,
+            task,
+            calibrate.Params(dataset=dataset, scoring=scoring, channel_map=cmap),
+        )
+        hooks.stage_done(task, "calibrate", cal, scoring.model_dump(mode="json"))
+
+        episodes = sorted(read_info(dataset).episode_lengths)
+        parts = ex.map(
+            "score",
+            work,
+            task,
+            [
+                score.Params(
+                    dataset=dataset,
+                    calibration=cal.calibration,
+                    scoring=scoring,
+                    channel_map=cmap,
+                    episodes=tuple(c),
+                )
+                for c in store.chunks(episodes, config.chunk_episodes)
+            ],
+        )
+        wts = ex.run(
+            "weights",
+            work,
+            task,
+            weights.Params(
+                parts=tuple(p.scores for p in parts), calibration=cal.calibration, scoring=scoring
+            ),
+        )
+        hooks.stage_done(task, "score", wts, None)
+        diag = ex.run(
+            "diagnostics",
+            work,
+            task,
+            diagnostics.Params(
+                dataset=dataset, weights=wts.weights, scoring=scoring, channel_map=cmap
+            ),
+        )
+        hooks.stage_done(task, "diagnostics", diag, None)
+        if diag.localisation is not None:
+            localisations[task] = diag.localisation
+
+        lab = ex.run(
+            "labels",
+            work,
+            task,
+            labels.Params(
+                dataset=dataset,
+                calibration=cal.calibration,
+                weights=wts.weights,
+                scoring=scoring,
+                channel_map=cmap,
+            ),
+        )
+        hooks.stage_done(task, "labels", lab, None)
+
+        combos = [(s, seed) for s in config.train.settings for seed in config.train.seeds]
+        trained = ex.map(
+            "train",
+            work,
+            task,
+            [
+                train.Params(
+                    dataset=dataset,
+                    labels=lab.labels,
+                    weights=wts.weights,
+                    setting=setting,
+                    config=config.train.run_config(seed),
+                )
+                for setting, seed in combos
+            ],
+        )
+        eval_task = config.eval_task(task)
+        for (setting, seed), tr in zip(combos, trained, strict=True):
+            summ, evals = None, []
+            if eval_task is not None:
+                groups = store.chunks(
+                    config.evaluation.seeds_for(eval_task), config.evaluation.chunk
+                )
+                first = (
+                    setting in config.evaluation.video_settings and seed == config.train.seeds[0]
+                )
+                n_videos = config.evaluation.videos if first else 0
+                evals = ex.map(
+                    "evaluate",
+                    work,
+                    task,
+                    [
+                        evaluate.Params(
+                            run_dir=tr.run_dir,
+                            task=eval_task,
+                            seeds=tuple(g),
+                            videos=n_videos if i == 0 else 0,
+                            sim=config.sim,
+                        )
+                        for i, g in enumerate(groups)
+                    ],
+                )
+                summ = ex.run(
+                    "summary",
+                    work,
+                    task,
+                    summary.Params(task=eval_task, parts=tuple(e.trials for e in evals)),
+                )
+                policies.append(
+                    report.PolicyTrials(
+                        task=eval_task, setting=setting, train_seed=seed, trials=summ.trials
+                    )
+                )
+            hooks.policy_done(task, setting, seed, tr, summ, evals)
+        hooks.task_done(task)
+    rep = report.run(
+        report.Params(
+            title=f"Stage success rates ({config.profile} profile)",
+            policies=tuple(policies),
+            localisation=localisations,
+        ),
+        Path(config.report_dir),
+    )
+    hooks.report_done(rep)
+    return rep
+
+
+def run_direct(config: PipelineConfig) -> report.Result:
+    """The whole pipeline in this process, without Prefect or MLflow."""
+    return drive(config, InlineExecutor(), NoHooks())
