@@ -39,9 +39,10 @@ test: $(STAMP)  ## run the whole test suite
 test-fast: $(STAMP)  ## run the tests not marked slow
 	$(BIN)/pytest -m "not slow"
 
-lint: $(STAMP)  ## ruff lint + format check
+lint: $(STAMP)  ## ruff lint + format check + architecture contracts (import-linter)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports --no-cache
 
 format: $(STAMP)  ## apply ruff's formatting and fixes
 	$(BIN)/ruff format .
