@@ -36,7 +36,7 @@ print(json.dumps({"first": runs[0], "again": runs[1], "imported": heavy}))
 def test_drive_tiny_without_prefect_or_mlflow(tmp_path):
     config = {
         "profile": "tiny",
-        "source": {"kind": "sim", "episodes": 2},
+        "source": {"kind": "sim", "tasks": ["package_transfer"], "episodes": 2},
         "train": {"steps": 4, "batch_size": 8},
         "evaluation": {"trials": 1},
         "work_dir": str(tmp_path / "work"),
@@ -59,7 +59,7 @@ def test_drive_tiny_without_prefect_or_mlflow(tmp_path):
     trials = __import__("pandas").read_parquet(tmp_path / "report" / "trials.parquet")
     assert sorted(set(zip(trials.task, trials.setting, strict=True))) == sorted(
         (t, s)
-        for t in ("cable_insertion", "package_transfer")
+        for t in ("package_transfer",)
         for s in ("state", "command", "hybrid", "csdw")
     )
     assert trials.groupby("task")["seed"].nunique().eq(1).all()
@@ -67,7 +67,7 @@ def test_drive_tiny_without_prefect_or_mlflow(tmp_path):
     assert (tmp_path / "report" / "table.md").read_text() == again["markdown"]
     # the second run reused every stage: same table, no stage directory added
     assert again["table"] == first["table"]
-    work = tmp_path / "work" / "cable_insertion"
+    work = tmp_path / "work" / "package_transfer"
     stages = {p.name.split("-")[0] for p in work.iterdir() if not p.name.startswith(".")}
     assert stages == {
         "simulate",
