@@ -7,16 +7,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from csdw_core.constants import TASK_STAGES
-from csdw_core.evaluate import wilson_interval
+from csdw_core.errors import ConfigError
 from csdw_core.figures import serialised
 from csdw_core.settings import get_setting, setting_names
+from csdw_core.stats import Estimate, hierarchical_bootstrap, holm, mcnemar_exact, paired_bootstrap
 
 PAPER_TRIALS = {"cable_insertion": 35, "connector_mating": 30, "package_transfer": 30}
 """Real-robot trials per setting in the paper's Table 1."""
@@ -59,59 +59,60 @@ STAGE_TITLES = {
 }
 
 
-@dataclass(frozen=True)
-class Cell:
-    """One stage's pooled success over every seed of one (task, setting)."""
-
-    successes: int
-    trials: int
-
-    @property
-    def rate(self) -> float:
-        return self.successes / self.trials if self.trials else float("nan")
-
-    @property
-    def interval(self) -> tuple[float, float]:
-        return wilson_interval(self.successes, self.trials)
+COMPARISONS: tuple[tuple[str, str], ...] = (
+    ("csdw", "state"),
+    ("csdw", "command"),
+    ("csdw", "hybrid"),
+    ("command", "state"),
+)
+"""Paired differences the report tests (the paper's questions): ``a - b``."""
+ALPHA = 0.05
+"""Family-wise error rate of the Holm-corrected paired tests."""
 
 
-def pool_trials(trials: pd.DataFrame) -> dict[tuple[str, str, str], Cell]:
-    """Pool per-trial records into cells keyed by (task, setting, stage).
+def _reached(group: pd.DataFrame, stage: str) -> np.ndarray:
+    return group[stage].astype("boolean").fillna(False).to_numpy(dtype=bool)
 
-    ``trials`` has columns ``task``, ``setting``, ``seed`` (training seed) and
-    one bool column per stage (reached or not); a stage missing for a task is
-    ignored.
+
+def _outcomes(trials: pd.DataFrame, task: str, setting: str, stage: str) -> pd.DataFrame:
+    """``train_seed, seed, ok`` of one cell, sorted (one row per trial)."""
+    rows = trials[(trials.task == task) & (trials.setting == setting)]
+    if rows.empty or stage not in rows:
+        return pd.DataFrame(columns=["train_seed", "seed", "ok"])
+    out = rows[["train_seed", "seed"]].assign(ok=_reached(rows, stage))
+    return out.sort_values(["train_seed", "seed"]).reset_index(drop=True)
+
+
+def cell_table(trials: pd.DataFrame, tasks: Sequence[str]) -> pd.DataFrame:
+    """One row per (setting, task, stage): the mean over training seeds of the per-seed rates.
+
+    ``trials`` has columns ``task``, ``setting``, ``train_seed``, ``seed`` (trial
+    seed) and one bool column per stage. ``ci_low``/``ci_high`` are the 95%
+    hierarchical bootstrap interval (seeds, then trials); ``seed_rates`` the
+    per-seed rates; ``paper_rate`` the paper's number for the same cell.
     """
-    cells: dict[tuple[str, str, str], Cell] = {}
-    for (task, setting), group in trials.groupby(["task", "setting"], sort=False):
-        for stage in TASK_STAGES.get(task, ()):
-            if stage in group:
-                reached = group[stage].astype("boolean").fillna(False).astype(bool)
-                cells[(task, setting, stage)] = Cell(int(reached.sum()), len(reached))
-    return cells
-
-
-def table1_frame(cells: Mapping[tuple[str, str, str], Cell], tasks: Sequence[str]) -> pd.DataFrame:
-    """Long table: one row per (setting, task, stage) with ours, interval, paper."""
     rows = []
     for setting in setting_names():
         for task in tasks:
             for i, stage in enumerate(TASK_STAGES[task]):
-                cell = cells.get((task, setting, stage))
-                if cell is None:
+                cell = _outcomes(trials, task, setting, stage)
+                if cell.empty:
                     continue
-                lo, hi = cell.interval
+                groups = [g.ok.to_numpy() for _, g in cell.groupby("train_seed", sort=True)]
+                est = hierarchical_bootstrap(groups)
                 paper = PAPER_TABLE1.get(setting, {}).get(task)
                 rows.append(
                     {
                         "setting": setting,
                         "task": task,
                         "stage": stage,
-                        "successes": cell.successes,
-                        "trials": cell.trials,
-                        "rate": cell.rate,
-                        "ci_low": lo,
-                        "ci_high": hi,
+                        "rate": est.value,
+                        "ci_low": est.low,
+                        "ci_high": est.high,
+                        "seeds": len(groups),
+                        "trials": len(cell),
+                        "successes": int(cell.ok.sum()),
+                        "seed_rates": [float(g.mean()) for g in groups],
                         "paper_rate": None if paper is None else paper[i] / 100.0,
                         "paper_trials": PAPER_TRIALS.get(task),
                     }
@@ -119,28 +120,109 @@ def table1_frame(cells: Mapping[tuple[str, str, str], Cell], tasks: Sequence[str
     return pd.DataFrame(rows)
 
 
+def paired_table(
+    trials: pd.DataFrame,
+    tasks: Sequence[str],
+    comparisons: Sequence[tuple[str, str]] = COMPARISONS,
+    alpha: float = ALPHA,
+) -> pd.DataFrame:
+    """Paired differences ``a - b`` per task stage on the trials both settings ran.
+
+    Columns: ``task, stage, a, b, diff, ci_low, ci_high`` (95% hierarchical
+    bootstrap of the paired difference), ``only_a, only_b`` (discordant trials),
+    ``p`` (exact McNemar), ``p_holm`` (Holm over every row) and ``supported``
+    (``p_holm < alpha``).
+    """
+    rows = []
+    for task in tasks:
+        for stage in TASK_STAGES[task]:
+            for a, b in comparisons:
+                oa, ob = _outcomes(trials, task, a, stage), _outcomes(trials, task, b, stage)
+                if oa.empty or ob.empty:
+                    continue
+                both = oa.merge(ob, on=["train_seed", "seed"], suffixes=("_a", "_b"))
+                if both.empty:
+                    continue
+                ga = [g.ok_a.to_numpy() for _, g in both.groupby("train_seed", sort=True)]
+                gb = [g.ok_b.to_numpy() for _, g in both.groupby("train_seed", sort=True)]
+                est = paired_bootstrap(ga, gb)
+                only_a, only_b, pval = mcnemar_exact(both.ok_a, both.ok_b)
+                rows.append(
+                    {
+                        "task": task,
+                        "stage": stage,
+                        "a": a,
+                        "b": b,
+                        "diff": est.value,
+                        "ci_low": est.low,
+                        "ci_high": est.high,
+                        "pairs": len(both),
+                        "only_a": only_a,
+                        "only_b": only_b,
+                        "p": pval,
+                    }
+                )
+    df = pd.DataFrame(rows)
+    if df.empty:
+        return df.assign(p_holm=[], supported=[])
+    df["p_holm"] = holm(df["p"].to_numpy())
+    df["supported"] = df["p_holm"] < alpha
+    return df
+
+
+def overlap_table(cells: pd.DataFrame) -> pd.DataFrame:
+    """Every pair of settings per task stage, and whether their cell intervals overlap."""
+    rows = []
+    for (task, stage), group in cells.groupby(["task", "stage"], sort=False):
+        recs = group.to_dict("records")
+        for i, x in enumerate(recs):
+            for y in recs[i + 1 :]:
+                ex = Estimate(x["rate"], x["ci_low"], x["ci_high"])
+                ey = Estimate(y["rate"], y["ci_low"], y["ci_high"])
+                rows.append(
+                    {
+                        "task": task,
+                        "stage": stage,
+                        "a": x["setting"],
+                        "b": y["setting"],
+                        "overlap": ex.overlaps(ey),
+                    }
+                )
+    return pd.DataFrame(rows, columns=["task", "stage", "a", "b", "overlap"])
+
+
 def _pct(x: float | None) -> str:
     return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.1f}%"
 
 
-def table1_markdown(df: pd.DataFrame, tasks: Sequence[str], *, title: str = "") -> str:
-    """Markdown in the paper's Table 1 layout: settings as rows, task stages as columns.
+def _title(setting: str) -> str:
+    try:
+        return get_setting(setting).title
+    except ConfigError:
+        return setting
 
-    Each of our cells reads ``rate [lo, hi]`` (95% Wilson); the header gives the
-    trials per setting in parentheses, as in the paper. A second table holds the
-    paper's published numbers for the same cells.
+
+def _cell_name(task: str, stage: str) -> str:
+    return f"{TASK_TITLES.get(task, task)} {STAGE_TITLES.get(stage, stage).lower()}"
+
+
+def table1_markdown(
+    cells: pd.DataFrame, paired: pd.DataFrame, tasks: Sequence[str], *, title: str = ""
+) -> str:
+    """Markdown in the paper's Table 1 layout, the paired-difference table and what they show.
+
+    Every claim (which intervals overlap, which differences are supported, which
+    of the paper's signs hold) is computed from ``cells`` and ``paired``.
     """
-    tasks = [t for t in tasks if t in set(df["task"])]
-    header = ["Method"]
-    sub = [""]
+    tasks = [t for t in tasks if t in set(cells["task"])]
+    header, sub = ["Method"], [""]
     for task in tasks:
-        n = df.loc[df.task == task, "trials"].max()
+        n = cells.loc[cells.task == task, "trials"].max()
+        s = cells.loc[cells.task == task, "seeds"].max()
         for stage in TASK_STAGES[task]:
-            header.append(f"{TASK_TITLES[task]} ({n}): {STAGE_TITLES[stage]}")
+            header.append(f"{TASK_TITLES[task]} ({s}x{n // max(s, 1)}): {STAGE_TITLES[stage]}")
             sub.append("---:")
-    lines = []
-    if title:
-        lines += [f"### {title}", ""]
+    lines = [f"### {title}", ""] if title else []
     lines += ["| " + " | ".join(header) + " |", "|---|" + "|".join(sub[1:]) + "|"]
     paper_lines = [
         "| "
@@ -156,11 +238,10 @@ def table1_markdown(df: pd.DataFrame, tasks: Sequence[str], *, title: str = "") 
         "|---|" + "|".join(sub[1:]) + "|",
     ]
     for setting in setting_names():
-        rows = df[df.setting == setting]
+        rows = cells[cells.setting == setting]
         if rows.empty:
             continue
-        title = get_setting(setting).title
-        ours, paper = [title], [title]
+        ours, paper = [_title(setting)], [_title(setting)]
         for task in tasks:
             for stage in TASK_STAGES[task]:
                 r = rows[(rows.task == task) & (rows.stage == stage)]
@@ -173,17 +254,101 @@ def table1_markdown(df: pd.DataFrame, tasks: Sequence[str], *, title: str = "") 
                 paper.append(_pct(r.paper_rate))
         lines.append("| " + " | ".join(ours) + " |")
         paper_lines.append("| " + " | ".join(paper) + " |")
+    seeds = int(cells["seeds"].max())
     lines += [
         "",
-        "Ours: stage success over all trials of every training seed, with 95% Wilson intervals; "
-        "trials per setting in parentheses. Full insertion and placement are not conditioned on "
-        "the earlier stage.",
+        f"Ours: stage success, mean over {seeds} training seed{'s' if seeds != 1 else ''} of the "
+        "per-seed rates, with 95% hierarchical bootstrap intervals (seeds, then trials); "
+        "seeds x trials per seed in parentheses, the same trial seeds for every setting. "
+        "Full insertion and placement are not conditioned on the earlier stage.",
         "",
-        "Paper (real robot, one training run each):",
+    ]
+    lines += _overlap_lines(overlap_table(cells))
+    if not paired.empty:
+        lines += ["", *_paired_lines(paired)]
+        lines += ["", *_paper_pattern_lines(paired)]
+    lines += [
+        "",
+        "Paper (real robot; its Table 1 reports one rate per cell, without intervals):",
         "",
         *paper_lines,
     ]
     return "\n".join(lines) + "\n"
+
+
+def _overlap_lines(overlaps: pd.DataFrame) -> list[str]:
+    apart = overlaps[~overlaps.overlap]
+    if apart.empty:
+        return ["Every pair of intervals in the same column overlaps."]
+    pairs = [
+        f"{_title(r.a)} vs {_title(r.b)} ({_cell_name(r.task, r.stage)})"
+        for r in apart.itertuples()
+    ]
+    return [
+        f"Intervals that do not overlap ({len(pairs)} of {len(overlaps)} pairs): "
+        + "; ".join(pairs)
+        + "."
+    ]
+
+
+def _paired_lines(paired: pd.DataFrame) -> list[str]:
+    lines = [
+        f"Paired differences (a - b, percentage points; exact McNemar on the discordant "
+        f"trials, Holm-corrected over all {len(paired)} rows; supported: p_Holm < {ALPHA}):",
+        "",
+        "| Cell | a - b | difference [95% CI] | only a / only b | p | p_Holm | supported |",
+        "|---|---|---:|---:|---:|---:|---|",
+    ]
+    for r in paired.itertuples():
+        lines.append(
+            f"| {_cell_name(r.task, r.stage)} | {_title(r.a)} - {_title(r.b)} | "
+            f"{100 * r.diff:+.1f} [{100 * r.ci_low:+.0f}, {100 * r.ci_high:+.0f}] | "
+            f"{r.only_a} / {r.only_b} | {r.p:.3g} | {r.p_holm:.3g} | "
+            f"{'yes' if r.supported else 'no'} |"
+        )
+    sup = paired[paired.supported]
+    lines += [""]
+    if sup.empty:
+        lines.append("No paired difference is supported after Holm correction.")
+    else:
+        lines.append(
+            f"Supported differences ({len(sup)} of {len(paired)}): "
+            + "; ".join(
+                f"{_title(r.a)} {'>' if r.diff > 0 else '<'} {_title(r.b)} "
+                f"({_cell_name(r.task, r.stage)}, {100 * r.diff:+.1f} pp)"
+                for r in sup.itertuples()
+            )
+            + "."
+        )
+    return lines
+
+
+def _paper_pattern_lines(paired: pd.DataFrame) -> list[str]:
+    """For each tested final-stage difference: the paper's sign, ours, and whether it is shown."""
+    lines = ["Against the paper's pattern (final stage of each task):", ""]
+    for r in paired.itertuples():
+        if r.stage != TASK_STAGES[r.task][-1]:
+            continue
+        pa, pb = PAPER_TABLE1.get(r.a, {}).get(r.task), PAPER_TABLE1.get(r.b, {}).get(r.task)
+        if pa is None or pb is None:
+            continue
+        paper_diff = pa[-1] - pb[-1]
+        same_sign = np.sign(paper_diff) == np.sign(r.diff)
+        if paper_diff == 0:
+            verdict = "the paper shows no difference"
+        elif same_sign and r.supported:
+            verdict = "same direction, supported here"
+        elif same_sign:
+            verdict = "same direction, not supported here (could be chance)"
+        elif r.supported:
+            verdict = "opposite direction, supported here"
+        else:
+            verdict = "not reproduced (opposite or zero direction, not supported)"
+        lines.append(
+            f"- {TASK_TITLES.get(r.task, r.task)}, {_title(r.a)} - {_title(r.b)}: paper "
+            f"{paper_diff:+.1f} pp, ours {100 * r.diff:+.1f} pp: {verdict}."
+        )
+    return lines
 
 
 # ------------------------------------------------------------ localisation
@@ -229,90 +394,153 @@ def weight_localisation(weight: np.ndarray, contact: np.ndarray) -> dict[str, fl
 # ----------------------------------------------------------------- figures
 
 
-@serialised
-def plot_gains(df: pd.DataFrame, tasks: Sequence[str], out: Path) -> Path:
-    """Paper Fig. 5/8 view: Command-State differences per stage, and CSDW's final-stage gains."""
-    import matplotlib
-
-    matplotlib.use("Agg")
+def _save(fig, out: Path) -> Path:
     import matplotlib.pyplot as plt
 
     from csdw_core.io.atomic import atomic_path
 
-    tasks = [t for t in tasks if t in set(df["task"])]
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
-    width = 0.38
-    x = np.arange(len(tasks))
-    for k, stage_idx in enumerate((0, 1)):
-        diffs, paper = [], []
-        for task in tasks:
-            stage = TASK_STAGES[task][stage_idx]
-            get = df.set_index(["setting", "task", "stage"])
-            try:
-                diffs.append(
-                    100
-                    * (
-                        get.loc[("command", task, stage), "rate"]
-                        - get.loc[("state", task, stage), "rate"]
-                    )
-                )
-            except KeyError:
-                diffs.append(np.nan)
-            pc, ps = (
-                PAPER_TABLE1["command"][task][stage_idx],
-                PAPER_TABLE1["state"][task][stage_idx],
-            )
-            paper.append(pc - ps)
-        label = "earlier stage" if stage_idx == 0 else "final stage"
-        axes[0].bar(
-            x + (k - 0.5) * width,
-            diffs,
-            width,
-            label=f"ours, {label}",
-            color=["#b9a6d9", "#5b3a8e"][k],
-        )
-        axes[0].scatter(
-            x + (k - 0.5) * width,
-            paper,
-            marker="_",
-            s=300,
-            color="k",
-            zorder=3,
-            label="paper" if k else None,
-        )
-    axes[0].axhline(0, color="k", lw=0.6)
-    axes[0].set_xticks(x, [TASK_TITLES[t] for t in tasks])
-    axes[0].set_ylabel("Command - State (pp)")
-    axes[0].legend(fontsize=8)
-    axes[0].set_title("Task and phase dependence")
-    gains_cmd, gains_best = [], []
-    for task in tasks:
-        final = TASK_STAGES[task][1]
-        rates = {
-            s: df[(df.setting == s) & (df.task == task) & (df.stage == final)]["rate"]
-            for s in setting_names()
-        }
-        rates = {s: float(v.iloc[0]) for s, v in rates.items() if len(v)}
-        if "csdw" in rates and "command" in rates:
-            gains_cmd.append(100 * (rates["csdw"] - rates["command"]))
-            best = max(v for s, v in rates.items() if s != "csdw")
-            gains_best.append(100 * (rates["csdw"] - best))
-        else:
-            gains_cmd.append(np.nan)
-            gains_best.append(np.nan)
-    axes[1].bar(x - width / 2, gains_cmd, width, label="over Command", color="#d95f02")
-    axes[1].bar(x + width / 2, gains_best, width, label="over best baseline", color="#7570b3")
-    axes[1].axhline(0, color="k", lw=0.6)
-    axes[1].set_xticks(x, [TASK_TITLES[t] for t in tasks])
-    axes[1].set_ylabel("CSDW gain, final stage (pp)")
-    axes[1].legend(fontsize=8)
-    axes[1].set_title("CSDW gains")
-    fig.tight_layout()
     out = Path(out)
     with atomic_path(out, overwrite=True) as tmp:
         fig.savefig(tmp, format="png", dpi=120)
     plt.close(fig)
     return out
+
+
+def _diff_bars(ax, paired: pd.DataFrame, tasks, pairs, stage_pos, colors) -> None:
+    """Grouped bars of paired differences with their 95% intervals; a dot marks each value
+    so that a zero difference stays visible."""
+    x = np.arange(len(tasks))
+    width = 0.8 / len(pairs)
+    for k, (a, b) in enumerate(pairs):
+        vals, lo, hi = [], [], []
+        for task in tasks:
+            stage = TASK_STAGES[task][stage_pos]
+            r = paired[
+                (paired.task == task) & (paired.stage == stage) & (paired.a == a) & (paired.b == b)
+            ]
+            if r.empty:
+                vals.append(np.nan)
+                lo.append(np.nan)
+                hi.append(np.nan)
+            else:
+                vals.append(100 * r.iloc[0]["diff"])
+                lo.append(100 * r.iloc[0]["ci_low"])
+                hi.append(100 * r.iloc[0]["ci_high"])
+        v = np.array(vals)
+        err = np.array([v - np.array(lo), np.array(hi) - v])
+        pos = x + (k - (len(pairs) - 1) / 2) * width
+        ax.bar(pos, v, width * 0.9, color=colors[k], alpha=0.85, label=f"{_title(a)} - {_title(b)}")
+        ax.errorbar(pos, v, yerr=err, fmt="o", color="k", ms=3, capsize=3, lw=1)
+    ax.axhline(0, color="k", lw=0.6)
+    ax.set_xticks(x, [TASK_TITLES.get(t, t) for t in tasks])
+
+
+@serialised
+def plot_gains(paired: pd.DataFrame, tasks: Sequence[str], out: Path) -> Path:
+    """Paper Fig. 5/8 view with intervals: Command - State per stage, and CSDW's final-stage gains."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = [t for t in tasks if not paired.empty and t in set(paired["task"])]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    x = np.arange(len(tasks))
+    for k, stage_pos in enumerate((0, -1)):
+        sub = paired[paired.stage.isin([TASK_STAGES[t][stage_pos] for t in tasks])]
+        shift = (k - 0.5) * 0.4
+        vals, lo, hi = [], [], []
+        for task in tasks:
+            r = sub[(sub.task == task) & (sub.a == "command") & (sub.b == "state")]
+            r = r[r.stage == TASK_STAGES[task][stage_pos]]
+            ok = not r.empty
+            vals.append(100 * r.iloc[0]["diff"] if ok else np.nan)
+            lo.append(100 * r.iloc[0]["ci_low"] if ok else np.nan)
+            hi.append(100 * r.iloc[0]["ci_high"] if ok else np.nan)
+        v = np.array(vals)
+        label = "earlier stage" if k == 0 else "final stage"
+        axes[0].bar(x + shift, v, 0.36, color=["#b9a6d9", "#5b3a8e"][k], label=f"ours, {label}")
+        axes[0].errorbar(
+            x + shift,
+            v,
+            yerr=[v - np.array(lo), np.array(hi) - v],
+            fmt="o",
+            color="k",
+            ms=3,
+            capsize=3,
+            lw=1,
+        )
+        paper = [
+            PAPER_TABLE1["command"][t][stage_pos] - PAPER_TABLE1["state"][t][stage_pos]
+            if t in PAPER_TABLE1["command"]
+            else np.nan
+            for t in tasks
+        ]
+        axes[0].scatter(
+            x + shift,
+            paper,
+            marker="_",
+            s=400,
+            color="#d62728",
+            zorder=3,
+            label="paper" if k else None,
+        )
+    axes[0].axhline(0, color="k", lw=0.6)
+    axes[0].set_xticks(x, [TASK_TITLES.get(t, t) for t in tasks])
+    axes[0].set_ylabel("Command - State (pp), 95% CI")
+    axes[0].set_title("Task and phase dependence")
+    axes[0].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    _diff_bars(
+        axes[1],
+        paired,
+        tasks,
+        [("csdw", "state"), ("csdw", "command"), ("csdw", "hybrid")],
+        -1,
+        ["#1b9e77", "#d95f02", "#7570b3"],
+    )
+    axes[1].set_ylabel("CSDW gain, final stage (pp), 95% CI")
+    axes[1].set_title("CSDW gains (paired trials)")
+    axes[1].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    return _save(fig, out)
+
+
+@serialised
+def plot_seed_rates(cells: pd.DataFrame, tasks: Sequence[str], out: Path) -> Path:
+    """Strip plot: each training seed's rate per cell, with the cell's mean and interval."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = [t for t in tasks if t in set(cells["task"])]
+    columns = [(t, s) for t in tasks for s in TASK_STAGES[t]]
+    settings = [s for s in setting_names() if s in set(cells["setting"])]
+    fig, axes = plt.subplots(1, len(columns), figsize=(2.4 * len(columns) + 1, 3.6), squeeze=False)
+    for ax, (task, stage) in zip(axes[0], columns, strict=True):
+        for i, setting in enumerate(settings):
+            r = cells[(cells.task == task) & (cells.stage == stage) & (cells.setting == setting)]
+            if r.empty:
+                continue
+            r = r.iloc[0]
+            rates = 100 * np.asarray(r.seed_rates, dtype=float)
+            jitter = np.linspace(-0.12, 0.12, len(rates)) if len(rates) > 1 else [0.0]
+            ax.scatter(i + np.asarray(jitter), rates, s=14, color="#555555", zorder=3)
+            ax.errorbar(
+                [i],
+                [100 * r.rate],
+                yerr=[[100 * (r.rate - r.ci_low)], [100 * (r.ci_high - r.rate)]],
+                fmt="D",
+                color="#d95f02",
+                ms=5,
+                capsize=4,
+            )
+        ax.set_xticks(range(len(settings)), [_title(s) for s in settings], rotation=45, fontsize=8)
+        ax.set_ylim(-5, 105)
+        ax.set_title(_cell_name(task, stage), fontsize=9)
+    axes[0][0].set_ylabel("success (%): seeds (dots), mean and 95% CI")
+    fig.tight_layout()
+    return _save(fig, out)
 
 
 def localisation_markdown(localisations: Mapping[str, Mapping[str, float]]) -> str:

@@ -58,9 +58,7 @@ def test_drive_tiny_without_prefect_or_mlflow(tmp_path):
     # every (task, setting) evaluated, on the same trial seed for every setting
     trials = __import__("pandas").read_parquet(tmp_path / "report" / "trials.parquet")
     assert sorted(set(zip(trials.task, trials.setting, strict=True))) == sorted(
-        (t, s)
-        for t in ("package_transfer",)
-        for s in ("state", "command", "hybrid", "csdw")
+        (t, s) for t in ("package_transfer",) for s in ("state", "command", "hybrid", "csdw")
     )
     assert trials.groupby("task")["seed"].nunique().eq(1).all()
     assert {r["setting"] for r in first["table"]} == {"state", "command", "hybrid", "csdw"}

@@ -1,4 +1,4 @@
-"""Table 1 layout, Wilson intervals and weight localisation (csdw_core.report)."""
+"""Table 1 layout, hierarchical intervals, paired tests and weight localisation (csdw_core.report)."""
 
 from __future__ import annotations
 
@@ -10,9 +10,11 @@ from PIL import Image
 from csdw_core.report import (
     PAPER_TABLE1,
     auroc,
+    cell_table,
+    overlap_table,
+    paired_table,
     plot_gains,
-    pool_trials,
-    table1_frame,
+    plot_seed_rates,
     table1_markdown,
     weight_localisation,
 )
@@ -36,36 +38,73 @@ def test_weight_localisation_share_of_extra_weight():
 
 
 def _trials() -> pd.DataFrame:
-    rows = []
+    """3 training seeds x 50 paired trials with a known answer on cable insertion.
+
+    Full insertion: State never, CSDW always, Command and Hybrid identical coin flips.
+    Alignment: every setting always.
+    """
     rng = np.random.default_rng(0)
-    for setting, p_final in {"state": 0.2, "command": 0.6, "hybrid": 0.6, "csdw": 0.9}.items():
-        for seed in (0, 1):
-            for trial in range(10):
+    coin = rng.random((3, 50)) < 0.5
+    final = {"state": np.zeros((3, 50), bool), "command": coin, "hybrid": coin}
+    final["csdw"] = np.ones((3, 50), bool)
+    rows = []
+    for setting, outcome in final.items():
+        for seed in range(3):
+            for trial in range(50):
                 rows.append(
                     {
                         "task": "cable_insertion",
                         "setting": setting,
-                        "seed": seed,
-                        "trial": trial,
+                        "train_seed": seed,
+                        "seed": 10_000 + trial,
                         "alignment": True,
-                        "full_insertion": bool(rng.random() < p_final),
+                        "full_insertion": bool(outcome[seed, trial]),
                     }
                 )
     return pd.DataFrame(rows)
 
 
-def test_table_pools_seeds_and_shows_paper_numbers(tmp_path):
+def test_cells_average_seeds_with_hierarchical_intervals():
+    cells = cell_table(_trials(), ["cable_insertion"])
+    assert set(cells.setting) == {"state", "command", "hybrid", "csdw"}
+    c = cells.set_index(["setting", "stage"])
+    assert c.loc[("csdw", "full_insertion"), ["rate", "ci_low", "ci_high"]].tolist() == [1, 1, 1]
+    assert c.loc[("state", "full_insertion"), "ci_high"] == 0.0
+    cmd = c.loc[("command", "full_insertion")]
+    assert cmd.seeds == 3 and cmd.trials == 150 and len(cmd.seed_rates) == 3
+    assert cmd.ci_low < cmd.rate < cmd.ci_high
+    assert cmd.paper_rate == pytest.approx(PAPER_TABLE1["command"]["cable_insertion"][1] / 100)
+
+
+def test_report_flags_are_computed_from_the_trials(tmp_path):
     trials = _trials()
-    cells = pool_trials(trials)
-    cell = cells[("cable_insertion", "csdw", "full_insertion")]
-    assert cell.trials == 20
-    assert cell.successes == int(trials[(trials.setting == "csdw")]["full_insertion"].sum())
-    df = table1_frame(cells, ["cable_insertion"])
-    assert set(df.setting) == {"state", "command", "hybrid", "csdw"}
-    md = table1_markdown(df, ["cable_insertion"])
-    assert "Cable insertion (20): Full insertion" in md
+    cells = cell_table(trials, ["cable_insertion"])
+    paired = paired_table(trials, ["cable_insertion"])
+    assert len(paired) == 8  # 4 comparisons x 2 stages, Holm over all 8
+    by = paired.set_index(["stage", "a", "b"])
+    for a, b in [("csdw", "state"), ("csdw", "command"), ("csdw", "hybrid"), ("command", "state")]:
+        assert by.loc[("full_insertion", a, b), "supported"], (a, b)
+        assert not by.loc[("alignment", a, b), "supported"]
+        assert by.loc[("alignment", a, b), "p"] == 1.0
+    assert by.loc[("full_insertion", "csdw", "state"), "diff"] == 1.0
+    assert by.loc[("full_insertion", "csdw", "state"), "only_a"] == 150
+    overlaps = overlap_table(cells)
+    apart = overlaps[~overlaps.overlap]
+    # everything apart at full insertion except Command vs Hybrid (identical outcomes)
+    assert len(apart) == 5 and set(apart.stage) == {"full_insertion"}
+    assert not ((apart.a == "command") & (apart.b == "hybrid")).any()
+    md = table1_markdown(cells, paired, ["cable_insertion"])
+    assert "Cable insertion (3x50): Full insertion" in md
+    assert "Intervals that do not overlap (5 of 12 pairs)" in md
+    assert "Supported differences (4 of 8)" in md
+    assert (
+        "Cable insertion, CSDW - State: paper +68.6 pp, ours +100.0 pp: same direction, supported"
+        in md
+    )
     # The paper's published figure for State full insertion stands in the paper table.
     assert f"{PAPER_TABLE1['state']['cable_insertion'][1]:.1f}%" in md
-    png = plot_gains(df, ["cable_insertion"], tmp_path / "gains.png")
-    with Image.open(png) as im:
-        assert im.size[0] > 500
+    for name, draw in (("gains.png", plot_gains), ("seeds.png", plot_seed_rates)):
+        arg = paired if draw is plot_gains else cells
+        png = draw(arg, ["cable_insertion"], tmp_path / name)
+        with Image.open(png) as im:
+            assert im.size[0] > 500

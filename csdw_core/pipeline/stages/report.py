@@ -1,8 +1,10 @@
 """Stage ``report``: the Table-1-style table, trials and figures of every evaluated policy.
 
 Not keyed: it is cheap and always reflects the run that called it. It writes
-``table.md``, ``table.csv``, ``trials.parquet`` and ``gains.png`` into its
-output directory (the config's ``report_dir``).
+``table.md`` (Table 1 with hierarchical intervals, the paired-difference table
+and what they show, all computed), ``table.csv``, ``paired.csv``,
+``trials.parquet``, ``gains.png`` and ``seed_rates.png`` into its output
+directory (the config's ``report_dir``).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from csdw_core.pipeline.stages.base import StageParams, StageResult
 from csdw_core.pipeline.stages.diagnostics import Localisation
 
 NAME = "report"
-CODE = ("report.py", "pipeline/stages/report.py")
+CODE = ("report.py", "stats.py", "pipeline/stages/report.py")
 RESUMABLE = False
 
 
@@ -56,10 +58,11 @@ def label(params: Params) -> str:
 def run(params: Params, out: Path) -> Result:
     from csdw_core.io.atomic import write_text_atomic
     from csdw_core.report import (
+        cell_table,
         localisation_markdown,
+        paired_table,
         plot_gains,
-        pool_trials,
-        table1_frame,
+        plot_seed_rates,
         table1_markdown,
     )
 
@@ -77,16 +80,20 @@ def run(params: Params, out: Path) -> Result:
             ignore_index=True,
         )
         tasks = list(dict.fromkeys(trials["task"]))
-        df = table1_frame(pool_trials(trials), tasks)
-        md = table1_markdown(df, tasks, title=params.title)
-        df.to_csv(out / "table.csv", index=False)
+        cells = cell_table(trials, tasks)
+        paired = paired_table(trials, tasks)
+        md = table1_markdown(cells, paired, tasks, title=params.title)
+        cells.to_csv(out / "table.csv", index=False)
+        paired.to_csv(out / "paired.csv", index=False)
         trials.to_parquet(out / "trials.parquet", index=False)
         files += [
             out / "table.csv",
+            out / "paired.csv",
             out / "trials.parquet",
-            plot_gains(df, tasks, out / "gains.png"),
+            plot_gains(paired, tasks, out / "gains.png"),
+            plot_seed_rates(cells, tasks, out / "seed_rates.png"),
         ]
-        table = json.loads(df.to_json(orient="records"))
+        table = json.loads(cells.to_json(orient="records"))
     else:
         md = "No rollouts were run (no evaluation task for this data source).\n"
     loc = localisation_markdown({k: v.model_dump() for k, v in params.localisation.items()})
