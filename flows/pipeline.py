@@ -29,7 +29,8 @@ from csdw_core.pipeline import driver
 from csdw_core.pipeline.config import PipelineConfig
 from csdw_core.pipeline.stages.base import StageParams, StageResult
 from csdw_core.pipeline.store import flatten
-from flows.tracking import PIPELINE_EXPERIMENT, Tracker
+from flows.progress import RunProgress
+from flows.tracking import PIPELINE_EXPERIMENT, Tracker, git_commit, run_name, short_task
 
 IO_STAGES = ("simulate", "ingest")
 """Stages that only read and write files: the only ones that retry."""
@@ -99,17 +100,24 @@ class MlflowHooks:
     """Logs the pipeline to MLflow as DESIGN.md section 6 lays it out.
 
     ``csdw``: the pipeline run. ``csdw/<task>``: a task run per invocation with
-    nested stage runs (``<task>__calibrate`` ...) and one nested run per policy
-    (``<task>__<setting>__<seed>``), so the compare view lines up the settings.
+    nested stage runs (``calibrate · cable``, ...) and one nested run per policy
+    (``csdw · cable · s0``), so the compare view lines up the settings;
+    ``csdw/summary``: one run per setting whose metrics are its whole Table 1
+    row (``cable_insertion/full_insertion/rate``, ...), to compare settings across
+    tasks. Every run carries the git commit and the Prefect flow run (id and UI
+    link) as tags.
     """
 
-    def __init__(self, config: PipelineConfig, tracker: Tracker) -> None:
+    def __init__(
+        self, config: PipelineConfig, tracker: Tracker, progress: RunProgress | None = None
+    ) -> None:
         self.config = config
         self.tracker = tracker
+        self.progress = progress
         self.stamp = time.strftime("%Y%m%d-%H%M%S")
         self.pipeline_run = tracker.start_run(
             PIPELINE_EXPERIMENT,
-            f"pipeline__{config.profile}__{self.stamp}",
+            run_name("pipeline", config.profile, self.stamp),
             tags={"csdw.profile": config.profile},
         )
         tracker.log_params(self.pipeline_run, flatten(config.model_dump(mode="json")))
@@ -119,10 +127,14 @@ class MlflowHooks:
     def _exp(self, task_name: str) -> str:
         return f"csdw/{task_name}"
 
+    def _advance(self, label: str, seconds: float | None) -> None:
+        if self.progress is not None:
+            self.progress.advance(label, seconds)
+
     def task_started(self, task_name: str) -> None:
         self.task_runs[task_name] = self.tracker.start_run(
             self._exp(task_name),
-            f"{task_name}__pipeline__{self.stamp}",
+            run_name(short_task(task_name), "pipeline", self.stamp),
             tags={"csdw.pipeline_run": self.pipeline_run, "csdw.task": task_name},
         )
         self.tracker.log_params(
@@ -135,7 +147,7 @@ class MlflowHooks:
         t = self.tracker
         run = t.start_run(
             self._exp(task_name),
-            f"{task_name}__{stage}",
+            run_name(stage, short_task(task_name)),
             parent=self.task_runs[task_name],
             tags={"csdw.stage": stage, "csdw.task": task_name},
         )
@@ -155,12 +167,13 @@ class MlflowHooks:
             t.log_dataset(run, f"{task_name}-demos", dataset, digest, "training")
             t.log_artifact(run, Path(dataset) / "meta", "dataset_meta")
         t.end_run(run)
+        self._advance(f"{stage} {task_name}{' (cached)' if result.cached else ''}", result.seconds)
 
     def policy_done(self, task_name, setting, seed, trained, summary, evals) -> None:
         t = self.tracker
         run = t.start_run(
             self._exp(task_name),
-            f"{task_name}__{setting}__{seed}",
+            run_name(setting, short_task(task_name), f"s{seed}"),
             parent=self.task_runs[task_name],
             tags={"csdw.setting": setting, "csdw.seed": str(seed), "csdw.task": task_name},
         )
@@ -181,7 +194,11 @@ class MlflowHooks:
                 for _, r in losses.iterrows()
             ]
             t.log_metric_history(run, rows)
-        t.log_metrics(run, {f"train/{k}": v for k, v in trained.metrics().items()})
+        t.log_metrics(
+            run,
+            {f"train/{k}": v for k, v in trained.metrics().items()}
+            | {"train/wall_time_s": trained.seconds},
+        )
         if task_name in self.datasets:
             dataset, digest = self.datasets[task_name]
             t.log_dataset(run, f"{task_name}-demos", dataset, digest, "training")
@@ -198,6 +215,7 @@ class MlflowHooks:
                 for v in e.videos:
                     t.log_artifact(run, v, "eval/videos")
         t.end_run(run)
+        self._advance(f"{setting} {task_name} seed {seed}", trained.seconds)
 
     def task_done(self, task_name: str) -> None:
         self.tracker.end_run(self.task_runs.pop(task_name))
@@ -205,11 +223,24 @@ class MlflowHooks:
     def report_done(self, report) -> None:
         for path in report.files:
             self.tracker.log_artifact(self.pipeline_run, path, "report")
-        create_markdown_artifact(
-            report.markdown,
-            key="csdw-table",
-            description="Stage success per task and supervision setting",
-        )
+        self.log_summary(report.table)
+
+    def log_summary(self, table: list[dict[str, Any]]) -> None:
+        """One ``csdw/summary`` run per setting: its Table 1 row as metrics."""
+        for setting in dict.fromkeys(row["setting"] for row in table):
+            run = self.tracker.start_run(
+                "csdw/summary",
+                run_name(setting, "summary", self.config.profile, self.stamp),
+                tags={"csdw.setting": setting, "csdw.pipeline_run": self.pipeline_run},
+            )
+            metrics = {}
+            for row in table:
+                if row["setting"] == setting:
+                    for key in ("rate", "ci_low", "ci_high"):
+                        metrics[f"{row['task']}/{row['stage']}/{key}"] = row[key]
+            self.tracker.log_params(run, {"setting": setting, "profile": self.config.profile})
+            self.tracker.log_metrics(run, metrics)
+            self.tracker.end_run(run)
 
     def finish(self, status: str) -> None:
         """End the pipeline run, and any task run still open (a task that failed)."""
@@ -219,11 +250,28 @@ class MlflowHooks:
         self.tracker.end_run(self.pipeline_run, status)
 
 
+def _flow_run_tags() -> dict[str, str]:
+    """The git commit and the current (top) Prefect flow run: id and UI link."""
+    from prefect.runtime import flow_run
+    from prefect.settings import PREFECT_UI_URL
+
+    tags = {"csdw.git_commit": git_commit()}
+    run_id = flow_run.get_id()
+    if run_id:
+        tags["csdw.prefect_flow_run_id"] = str(run_id)
+        ui = PREFECT_UI_URL.value()
+        if ui:
+            tags["csdw.prefect_flow_run_url"] = f"{ui.rstrip('/')}/runs/flow-run/{run_id}"
+    return tags
+
+
 @flow(name="csdw-stages", log_prints=True)
-def pipeline_body(config: PipelineConfig) -> dict:
-    """Every stage for every task of ``config``, tracked in MLflow."""
-    tracker = Tracker()
-    hooks = MlflowHooks(config, tracker)
+def pipeline_body(config: PipelineConfig, tags: dict[str, str] | None = None) -> dict:
+    """Every stage for every task of ``config``, tracked in MLflow (``tags`` on every run)."""
+    from prefect import get_run_logger
+
+    tracker = Tracker(tags=tags)
+    hooks = MlflowHooks(config, tracker, RunProgress(config, get_run_logger().info))
     try:
         report = driver.drive(config, PrefectExecutor(), hooks)
     except BaseException:
@@ -232,11 +280,30 @@ def pipeline_body(config: PipelineConfig) -> dict:
     hooks.finish("FINISHED")
     return report.model_dump(mode="json") | {
         "pipeline_run_id": hooks.pipeline_run,
+        "pipeline_run_url": tracker.run_url(hooks.pipeline_run),
         "tracking_uri": tracker.tracking_uri,
     }
 
 
 @flow(name="csdw", log_prints=True)
 def full_pipeline(config: PipelineConfig = PipelineConfig(profile="small")) -> dict:
-    """The whole CSDW pipeline: simulate or ingest, calibrate, score, label, train, evaluate, report."""
-    return pipeline_body.with_options(task_runner=make_task_runner(config))(config)
+    """The whole CSDW pipeline: simulate or ingest, calibrate, score, label, train, evaluate, report.
+
+    The results table and a link to the MLflow pipeline run are artifacts of this
+    (top) flow run; the stages run in the subflow ``csdw-stages`` on the task
+    runner the config asks for.
+    """
+    from prefect.artifacts import create_link_artifact
+
+    body = pipeline_body.with_options(task_runner=make_task_runner(config))
+    result = body(config, _flow_run_tags())
+    create_markdown_artifact(
+        result["markdown"]
+        + f"\n\nMLflow pipeline run: [{result['pipeline_run_id']}]({result['pipeline_run_url']})\n",
+        key="csdw-table",
+        description="Stage success per task and supervision setting",
+    )
+    create_link_artifact(
+        result["pipeline_run_url"], link_text="MLflow pipeline run", key="csdw-mlflow-run"
+    )
+    return result

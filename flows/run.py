@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
+import time
 from pathlib import Path
 
 from csdw_core.errors import CsdwError
@@ -35,6 +37,64 @@ def _override(spec: str) -> dict:
         cur = cur.setdefault(p, {})
     cur[parts[-1]] = parsed
     return out
+
+
+def _prefect_logs_to_file(path: Path) -> Path:
+    """Send Prefect's console logging to ``path`` (set before Prefect is imported).
+
+    Prefect's own logging config with its console handler replaced by a file, so
+    the terminal shows one progress display instead of a line per task run.
+    """
+    import importlib.util
+
+    import yaml
+
+    if "prefect" in sys.modules:
+        return path
+    spec = importlib.util.find_spec("prefect")
+    default = Path(next(iter(spec.submodule_search_locations))) / "logging" / "logging.yml"
+    settings = yaml.safe_load(default.read_text())
+    path.parent.mkdir(parents=True, exist_ok=True)
+    settings["handlers"]["console"] = {
+        "level": 0,
+        "class": "logging.FileHandler",
+        "formatter": "standard",
+        "filename": str(path.resolve()),
+    }
+    conf = path.with_suffix(".logging.yml")
+    conf.write_text(yaml.safe_dump(settings))
+    os.environ["PREFECT_LOGGING_SETTINGS_PATH"] = str(conf.resolve())
+    return path
+
+
+def _run_with_progress(config) -> dict:
+    """The flow with one rich progress bar of its stages and policies on stderr."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from csdw_core.progress import stderr
+    from flows.pipeline import full_pipeline
+    from flows.progress import LISTENERS, planned_steps
+
+    columns = (
+        TextColumn("[bold]pipeline[/]"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("{task.description}"),
+    )
+    with Progress(*columns, console=stderr) as bar:
+        job = bar.add_task(
+            "starting (the first stages simulate and ingest)", total=planned_steps(config)
+        )
+
+        def listener(done: int, total: int, label: str) -> None:
+            bar.update(job, completed=done, total=total, description=label)
+
+        LISTENERS.append(listener)
+        try:
+            return full_pipeline(config)
+        finally:
+            LISTENERS.remove(listener)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -78,12 +138,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error ({type(exc).__name__}): {exc}", file=sys.stderr)
         return exc.exit_code
 
-    from flows.pipeline import full_pipeline
-
-    result = full_pipeline(config)
+    log = _prefect_logs_to_file(Path(".state/logs") / time.strftime("run-%Y%m%d-%H%M%S.log"))
+    result = _run_with_progress(config)
     print()
     print(result["markdown"])
     print(f"Report: {result['report_dir']}/table.md (and .csv, figures)")
+    print(f"Prefect log: {log}")
+    print(f"MLflow pipeline run: {result['pipeline_run_url']}")
     uri = result["tracking_uri"]
     if uri.startswith("sqlite:"):
         print(

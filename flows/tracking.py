@@ -28,6 +28,41 @@ from mlflow.tracking import MlflowClient
 DEFAULT_ROOT = Path("mlruns")
 PIPELINE_EXPERIMENT = "csdw"
 MAX_PARAM_LEN = 6000
+UI_DEFAULT = "http://127.0.0.1:5000"
+"""Where ``mlflow ui`` serves a local sqlite store (the command ``make run`` prints)."""
+
+
+def git_commit(repo: Path | None = None) -> str:
+    """The checkout's commit (``+dirty`` with uncommitted changes), or ``unknown``."""
+    import subprocess
+
+    repo = repo or Path(__file__).resolve().parents[1]
+    try:
+        sha = subprocess.run(
+            ["git", "-C", str(repo), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return (sha + ("+dirty" if dirty else "")) if sha else "unknown"
+
+
+def short_task(task: str) -> str:
+    """``cable_insertion`` -> ``cable``: names stay readable when the UI truncates them."""
+    return task.split("_")[0]
+
+
+def run_name(*parts: object) -> str:
+    """``csdw · cable · s0``: the distinguishing part first."""
+    return " · ".join(str(p) for p in parts)
 
 
 def default_tracking_uri(root: Path = DEFAULT_ROOT) -> str:
@@ -56,12 +91,19 @@ def default_artifact_root(tracking_uri: str) -> str | None:
 class Tracker:
     """Thin, thread-safe wrapper over MlflowClient for the pipeline's run layout."""
 
-    def __init__(self, tracking_uri: str | None = None, artifact_root: str | None = None) -> None:
+    def __init__(
+        self,
+        tracking_uri: str | None = None,
+        artifact_root: str | None = None,
+        tags: Mapping[str, str] | None = None,
+    ) -> None:
         self.tracking_uri = tracking_uri or default_tracking_uri()
         self.artifact_root = (
             artifact_root if artifact_root is not None else default_artifact_root(self.tracking_uri)
         )
         self.client = MlflowClient(tracking_uri=self.tracking_uri)
+        self.tags: dict[str, str] = dict(tags or {})
+        """Tags put on every run this tracker starts (git commit, Prefect flow run)."""
 
     # ----------------------------------------------------------- experiments
     def experiment(self, name: str) -> str:
@@ -85,11 +127,17 @@ class Tracker:
         parent: str | None = None,
         tags: Mapping[str, str] | None = None,
     ) -> str:
-        all_tags = {"mlflow.runName": name, **(tags or {})}
+        all_tags = {"mlflow.runName": name, **self.tags, **(tags or {})}
         if parent is not None:
             all_tags["mlflow.parentRunId"] = parent
         run = self.client.create_run(self.experiment(experiment), run_name=name, tags=all_tags)
         return run.info.run_id
+
+    def run_url(self, run_id: str) -> str:
+        """Where a browser shows the run: the tracking server, or ``mlflow ui`` on :5000 for sqlite."""
+        run = self.client.get_run(run_id)
+        base = self.tracking_uri if self.tracking_uri.startswith("http") else UI_DEFAULT
+        return f"{base.rstrip('/')}/#/experiments/{run.info.experiment_id}/runs/{run_id}"
 
     def end_run(self, run_id: str, status: str = "FINISHED") -> None:
         self.client.set_terminated(run_id, status=status)

@@ -117,22 +117,23 @@ def test_flow_logs_parent_and_child_runs(harness, mlflow_uri, tmp_path):
     for task in ("cable_insertion", "package_transfer"):
         runs = _runs(client, f"csdw/{task}")
         by_name = {r.info.run_name: r for r in runs}
-        (task_run,) = [r for r in runs if r.info.run_name.startswith(f"{task}__pipeline__")]
+        short = task.split("_")[0]
+        (task_run,) = [r for r in runs if r.info.run_name.startswith(f"{short} · pipeline · ")]
         assert task_run.data.tags["csdw.pipeline_run"] == parent.info.run_id
         for stage in ("simulate", "ingest", "calibrate", "score", "diagnostics", "labels"):
-            run = by_name[f"{task}__{stage}"]
+            run = by_name[f"{stage} · {short}"]
             assert run.data.tags["mlflow.parentRunId"] == task_run.info.run_id
-        assert "sim.latency_ms" in by_name[f"{task}__simulate"].data.params
+        assert "sim.latency_ms" in by_name[f"simulate · {short}"].data.params
         assert "calibration.json" in _artifact_paths(
-            client, by_name[f"{task}__calibrate"].info.run_id
+            client, by_name[f"calibrate · {short}"].info.run_id
         )
-        score_artifacts = _artifact_paths(client, by_name[f"{task}__score"].info.run_id)
+        score_artifacts = _artifact_paths(client, by_name[f"score · {short}"].info.run_id)
         assert "weights.parquet" in score_artifacts
-        figures = _artifact_paths(client, by_name[f"{task}__diagnostics"].info.run_id)
+        figures = _artifact_paths(client, by_name[f"diagnostics · {short}"].info.run_id)
         assert any(p.startswith("figures/") and p.endswith(".png") for p in figures)
-        assert "labels.parquet" in _artifact_paths(client, by_name[f"{task}__labels"].info.run_id)
+        assert "labels.parquet" in _artifact_paths(client, by_name[f"labels · {short}"].info.run_id)
         for setting in ("state", "command", "hybrid", "csdw"):
-            run = by_name[f"{task}__{setting}__0"]
+            run = by_name[f"{setting} · {short} · s0"]
             assert run.data.tags["mlflow.parentRunId"] == task_run.info.run_id
             assert run.data.params["setting"] == setting
             # The full resolved configs, not only what the profile overrode.
@@ -157,6 +158,36 @@ def test_flow_logs_parent_and_child_runs(harness, mlflow_uri, tmp_path):
                 p.startswith("checkpoint/") and p.endswith(".safetensors") for p in artifacts
             )
             assert run.inputs.dataset_inputs, "dataset not logged as a run input"
+            assert run.data.metrics["train/wall_time_s"] > 0
+            assert (
+                run.data.tags["csdw.prefect_flow_run_id"]
+                == parent.data.tags["csdw.prefect_flow_run_id"]
+            )
+
+    # every run is tagged with the commit and the top Prefect flow run, which holds the artifacts
+    assert parent.data.tags["csdw.git_commit"] != "unknown"
+    top = parent.data.tags["csdw.prefect_flow_run_id"]
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import ArtifactFilter, ArtifactFilterKey
+
+    with get_client(sync_client=True) as pc:
+        assert (
+            pc.read_flow_run(top).name
+            and pc.read_flow(pc.read_flow_run(top).flow_id).name == "csdw"
+        )
+        (table,) = pc.read_artifacts(
+            artifact_filter=ArtifactFilter(key=ArtifactFilterKey(any_=["csdw-table"]))
+        )
+        assert str(table.flow_run_id) == top
+        assert "MLflow pipeline run" in table.data
+        names = {r.name for r in pc.read_task_runs(limit=500)}
+    assert "train cable_insertion csdw seed 0" in names
+    assert any(n.startswith("evaluate package_transfer ") for n in names)
+    # one summary run per setting: its whole Table 1 row as metrics
+    summary = {r.data.params["setting"]: r for r in _runs(client, "csdw/summary")}
+    assert set(summary) == {"state", "command", "hybrid", "csdw"}
+    assert "cable_insertion/full_insertion/rate" in summary["csdw"].data.metrics
+    assert "package_transfer/placement/ci_high" in summary["state"].data.metrics
 
 
 def test_bad_parameters_are_rejected_naming_the_field(harness):
@@ -240,7 +271,7 @@ def test_deployment_run_through_real_servers(tmp_path):
         assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
         client = MlflowClient(info["MLFLOW_TRACKING_URI"])
         names = {r.info.run_name for r in _runs(client, "csdw/package_transfer")}
-        assert {"package_transfer__command__0", "package_transfer__csdw__0"} <= names
+        assert {"command · package · s0", "csdw · package · s0"} <= names
         (parent,) = _runs(client, "csdw")
         assert parent.info.status == "FINISHED"
     finally:
