@@ -39,6 +39,15 @@ def _counts(v: dict[str, int] | int, what: str) -> dict[str, int] | int:
     return v
 
 
+def _count_for(counts: dict[str, int] | int, task: str, what: str, field: str) -> int:
+    """One count for every task, or the task's entry of a mapping."""
+    if not isinstance(counts, dict):
+        return counts
+    if task not in counts:
+        raise ConfigError(f"no {what} count for task {task}", field=field)
+    return counts[task]
+
+
 class SimSource(_Model):
     """Demonstrations recorded from the MuJoCo benchmark's scripted teleoperator."""
 
@@ -66,11 +75,7 @@ class SimSource(_Model):
         return _counts(v, "episode")
 
     def episodes_for(self, task: str) -> int:
-        if isinstance(self.episodes, dict):
-            if task not in self.episodes:
-                raise ConfigError(f"no episode count for task {task}", field="source.episodes")
-            return self.episodes[task]
-        return self.episodes
+        return _count_for(self.episodes, task, "episode", "source.episodes")
 
     def seeds_for(self, task: str) -> list[int]:
         """Demonstration seeds of ``task``."""
@@ -171,11 +176,7 @@ class EvalPlan(_Model):
         return _counts(v, "trial")
 
     def trials_for(self, task: str) -> int:
-        if isinstance(self.trials, dict):
-            if task not in self.trials:
-                raise ConfigError(f"no trial count for task {task}", field="evaluation.trials")
-            return self.trials[task]
-        return self.trials
+        return _count_for(self.trials, task, "trial", "evaluation.trials")
 
     def seeds_for(self, task: str) -> list[int]:
         """Trial seeds of ``task`` (the same for every setting and training seed)."""
