@@ -31,15 +31,11 @@ PHASES = ("free", "grasping", "holding", "constrained_contact", "released")
 """Phase codes: ``gt_phase == i`` means ``PHASES[i]``."""
 PHASE_CONSTRAINED = PHASES.index("constrained_contact")
 
-TASKS = ("cable_insertion", "connector_mating", "package_transfer")
-"""The benchmark's tasks, in Table 1 order."""
-GYM_IDS = {
-    "cable_insertion": "csdw/CableInsertion-v0",
-    "connector_mating": "csdw/ConnectorMating-v0",
-    "package_transfer": "csdw/PackageTransfer-v0",
-}
-TASK_STAGES = {
-    "cable_insertion": ("alignment", "full_insertion"),
-    "connector_mating": ("alignment", "full_insertion"),
-    "package_transfer": ("pickup", "placement"),
-}
+from csdw_core.sim_registry import BUILTIN_TASKS as _SIM_TASKS  # noqa: E402  (no mujoco import)
+
+TASKS = tuple(t.name for t in _SIM_TASKS)
+"""The benchmark's tasks, in Table 1 order (``csdw_core/sim/tasks/registry.toml``)."""
+GYM_IDS = {t.name: t.gym_id for t in _SIM_TASKS}
+"""Gymnasium id of each task (its folder's ``task.toml``)."""
+TASK_STAGES = {t.name: t.stages for t in _SIM_TASKS}
+"""Success stages of each task, in order; the last one is success."""

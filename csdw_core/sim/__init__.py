@@ -1,8 +1,10 @@
 """MuJoCo benchmark of the paper's three tasks (DESIGN.md section 5).
 
-Importing this package registers the Gymnasium envs ``csdw/CableInsertion-v0``,
-``csdw/ConnectorMating-v0`` and ``csdw/PackageTransfer-v0``
-(``csdw_core.constants.GYM_IDS``).
+Importing this package registers the Gymnasium envs of every built-in task
+(``csdw/CableInsertion-v0``, ``csdw/ConnectorMating-v0``, ``csdw/PackageTransfer-v0``,
+``csdw_core.constants.GYM_IDS``) and the ``gym_csdw/<EnvName>`` ids lerobot-eval
+builds. Each task is a folder of ``csdw_core/sim/tasks/`` (see that package);
+:func:`register_task_folder` adds one from anywhere at run time.
 
 Public API:
 
@@ -15,44 +17,28 @@ Public API:
 
 from __future__ import annotations
 
-import gymnasium as gym
-
-from csdw_core.constants import GYM_IDS, TASKS
 from csdw_core.errors import ConfigError
 from csdw_core.sim.config import SimConfig
 from csdw_core.sim.env import CHANNELS, TASK_TEXT, CsdwSimEnv
 from csdw_core.sim.replay import replay, response_lags, state_as_action
+from csdw_core.sim.tasks import register_gym, register_task_folder, registered, task_meta
+from csdw_core.sim_registry import BUILTIN_TASKS
 
-for _task, _gym_id in GYM_IDS.items():
-    if _gym_id not in gym.registry:
-        gym.register(
-            id=_gym_id,
-            entry_point="csdw_core.sim.env:CsdwSimEnv",
-            kwargs={"task": _task},
-            disable_env_checker=True,
-        )
-    # the id lerobot-eval builds from --env.type=csdw --env.task=<Name>-v0
-    _lerobot_id = "gym_csdw/" + _gym_id.split("/", 1)[1]
-    if _lerobot_id not in gym.registry:
-        gym.register(
-            id=_lerobot_id,
-            entry_point="csdw_core.sim.env:CsdwSimEnv",
-            kwargs={"task": _task},
-            disable_env_checker=True,
-        )
-
-_BY_ENV_NAME = {gid.split("/", 1)[1]: t for t, gid in GYM_IDS.items()}
+for _meta in BUILTIN_TASKS:
+    register_gym(_meta)
 
 
 def resolve_task(task: str) -> str:
     """A short task name from a short name, a gym id or an env name (``CableInsertion-v0``)."""
-    if task in TASKS:
+    names = registered()
+    if task in names:
         return task
+    by_env_name = {task_meta(t).env_name: t for t in names}
     name = task.split("/", 1)[-1]
-    if name in _BY_ENV_NAME:
-        return _BY_ENV_NAME[name]
+    if name in by_env_name:
+        return by_env_name[name]
     raise ConfigError(
-        f"unknown task {task!r}; expected one of {TASKS} or {sorted(_BY_ENV_NAME)}", field="task"
+        f"unknown task {task!r}; expected one of {names} or {sorted(by_env_name)}", field="task"
     )
 
 
@@ -71,6 +57,7 @@ __all__ = [
     "CsdwSimEnv",
     "SimConfig",
     "make_env",
+    "register_task_folder",
     "replay",
     "resolve_task",
     "response_lags",

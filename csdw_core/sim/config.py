@@ -7,7 +7,7 @@ past the latch point and the operator's overshoot ``c`` past the seat decide
 whether a State-as-Action target (which pushes with about ``K_ax * d``) or the
 operator's command (about ``K_ax * (d + c)``) can seat the part. ``K_ax`` is the
 arm's stiffness mapped onto the insertion axis (see
-:func:`csdw_core.sim.model.axial_stiffness`).
+:meth:`csdw_core.sim.tasks.insertion.InsertionTask.axial_stiffness`).
 
 Load from YAML/JSON with ``csdw_core.io.configs.load_model(SimConfig, path)``
 (``csdw simulate --controller FILE``).
@@ -18,6 +18,8 @@ from __future__ import annotations
 import math
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from csdw_core.sim_registry import BUILTIN_TASKS, registered
 
 COMMAND_HZ = 30
 """Operator command rate: one ``env.step`` is one command period (1/30 s)."""
@@ -209,12 +211,11 @@ class SimConfig(_Cfg):
     """Half-range (m) of the uniform random start position of each object."""
     object_yaw_jitter_deg: float = Field(15.0, ge=0, le=45)
     """Half-range (degrees) of the random start yaw of each object."""
-    time_limit_s: dict[str, float] = {
-        "cable_insertion": 40.0,
-        "connector_mating": 35.0,
-        "package_transfer": 35.0,
-    }
-    """Episode time limit per task (s): ``truncated`` when reached."""
+    time_limit_s: dict[str, float] = Field(
+        default_factory=lambda: {t.name: t.time_limit_s for t in BUILTIN_TASKS}
+    )
+    """Episode time limit per task (s): ``truncated`` when reached. Defaults from each task's
+    ``task.toml``; a task registered at run time and missing here uses its own default."""
     contact_force_threshold: float = Field(2.0, gt=0)
     """Normal force (N) above which a held object's contact with the environment counts as
     ``constrained_contact`` (an object resting on the table while grasped does not)."""
@@ -233,8 +234,9 @@ class SimConfig(_Cfg):
     def _check_limits(cls, v):
         from csdw_core.constants import TASKS
 
+        known = registered()
         missing = [t for t in TASKS if t not in v]
-        unknown = [t for t in v if t not in TASKS]
+        unknown = [t for t in v if t not in known]
         if missing or unknown:
             raise ValueError(
                 f"time_limit_s needs exactly the tasks {TASKS}; missing {missing}, unknown {unknown}"
@@ -249,5 +251,10 @@ class SimConfig(_Cfg):
         return self.physics_hz // COMMAND_HZ
 
     def insertion(self, task: str) -> InsertionConfig:
-        """The engagement config of an insertion task."""
-        return self.cable if task == "cable_insertion" else self.connector
+        """The engagement config of an insertion task (its ``InsertionTask.config_field``)."""
+        from csdw_core.sim.tasks import get_task
+
+        cls = get_task(task).task_cls
+        if not hasattr(cls, "insertion_config"):
+            raise ValueError(f"{task} has no insertion")
+        return cls.insertion_config(self)

@@ -1,4 +1,11 @@
-"""The Gymnasium environments of the benchmark (one class, three tasks).
+"""The shared env core of the benchmark: one Gymnasium class for every registered task.
+
+The core owns the robot (``arena.xml``), impedance control, command latency,
+grasp welds, stepping, rendering and the obs/info layout; it knows no task by
+name. Everything task-specific (scene, objects, start poses, engagement
+mechanics, stages, the task's part of the phase) is a
+:class:`~csdw_core.sim.tasks.base.SimTask` from ``csdw_core/sim/tasks/<task>/``,
+looked up in the registry (:mod:`csdw_core.sim.tasks`).
 
 Timeline of one ``env.step`` (one command period, 1/30 s, ``n = physics_hz/30``
 physics steps)::
@@ -16,8 +23,8 @@ hand's and the finger opening has stopped on the object (within
 held object leaves the fingers at the object's width (a persistent unmet
 request, as on a real gripper).
 
-Insertion (cable insertion, connector mating): see :mod:`csdw_core.sim.mjcf`
-(carriage, detent actuator) and :mod:`csdw_core.sim.stages` (definitions).
+Insertion (cable insertion, connector mating): see
+:mod:`csdw_core.sim.tasks.insertion` (carriage, detent actuator, stage definitions).
 
 Version history: v0 (this version).
 """
@@ -27,68 +34,43 @@ from __future__ import annotations
 import collections
 import math
 import os
-from dataclasses import dataclass
 from typing import ClassVar
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 
-from csdw_core.constants import PHASES, TASK_STAGES, TASKS
+from csdw_core.constants import PHASES
 from csdw_core.errors import ConfigError
-from csdw_core.sim import mjcf, stages
+from csdw_core.sim import scene
 from csdw_core.sim.config import ARM_JOINTS, COMMAND_HZ, STATE_HZ, SimConfig
+from csdw_core.sim.phase import phase_code
+from csdw_core.sim.scene import SIDES
+from csdw_core.sim.tasks import TASK_TEXT, get_task, task_meta
+from csdw_core.sim.tasks.base import SimTask
 
-SIDES = ("left", "right")
 CHANNELS = tuple(f"{side}_{j}" for side in SIDES for j in (*ARM_JOINTS, "gripper"))
 """The 14 robot channels, in ``agent_pos`` / action order."""
 
-OBJECTS = {
-    "cable_insertion": ("plug", "socket"),
-    "connector_mating": ("conn_a", "conn_b"),
-    "package_transfer": ("pkg_0", "pkg_1", "pkg_2", "tray"),
-}
-"""Bodies whose poses make up ``environment_state`` (``[x, y, z, qw, qx, qy, qz]`` each)."""
-
-GRASPABLES = {
-    "cable_insertion": {"plug": 2 * mjcf.PLUG_HALF[1]},
-    "connector_mating": {"conn_a": 2 * mjcf.CONN_A_HALF[1], "conn_b": 2 * mjcf.CONN_B_HALF[1]},
-    "package_transfer": {f"pkg_{i}": None for i in range(3)},
-}
-"""Graspable bodies and their width across the fingers (m); package width from the config."""
-
-TASK_TEXT = {
-    "cable_insertion": "pick up the cable plug with the left arm, hand it to the right arm and insert it into the socket until it latches",
-    "connector_mating": "pick up one connector half with each arm, align them and push them together until the latch engages",
-    "package_transfer": "pick up the soft package with the left arm, hand it to the right arm and place it in the tray",
-}
-"""The task text of each task (LeRobot's ``task``)."""
+__all__ = ["CHANNELS", "SIDES", "TASK_TEXT", "CsdwSimEnv", "task_objects"]
 
 
-@dataclass
-class _Insertion:
-    mouth_site: int
-    slide_qadr: int
-    slide_dof: int
-    slide_jid: int
-    detent_act: int
-    engage_eq: int
-    plug_body: int
-    tip_site: int
-    axis_local: np.ndarray  # plug axis (tip direction) in the plug body frame
+def task_objects(task: str) -> tuple[str, ...]:
+    """Bodies whose poses make up ``environment_state`` of ``task`` (7 numbers each)."""
+    return get_task(task).task_cls.objects
 
 
-def _quat_yaw(yaw: float) -> np.ndarray:
-    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
-
-
-def _rel_pose(d: mujoco.MjData, b1: int, b2: int) -> tuple[np.ndarray, np.ndarray]:
-    """Pose of body ``b2`` in the frame of body ``b1`` (position, quaternion)."""
+def rel_pose(d: mujoco.MjData, b1: int, b2: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pose of body ``b2`` in the frame of body ``b1`` (position ``(3,)``, quaternion ``(4,)``)."""
     r1 = d.xmat[b1].reshape(3, 3)
     pos = r1.T @ (d.xpos[b2] - d.xpos[b1])
     quat = np.zeros(4)
     mujoco.mju_mat2Quat(quat, (r1.T @ d.xmat[b2].reshape(3, 3)).ravel())
     return pos, quat
+
+
+def _quat_yaw(yaw: float) -> np.ndarray:
+    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
 
 
 class CsdwSimEnv(gym.Env):
@@ -103,8 +85,13 @@ class CsdwSimEnv(gym.Env):
     ``terminated`` when the final stage is reached (unless
     ``terminate_on_success=False``), ``truncated`` at the task's time limit.
 
+    The task's own state and probes (``engaged``, ``latched``, ``ins_cfg``,
+    ``tip_in_mouth()``, ``depth()``, ``axial_stiffness()``,
+    ``package_bottom()``, ...) are read through the env from its
+    :class:`~csdw_core.sim.tasks.base.SimTask` (``env.sim_task``).
+
     Args:
-        task: a short task name of ``csdw_core.constants.TASKS``.
+        task: a registered short task name (``csdw_core.sim.tasks.registered()``).
         config: a :class:`SimConfig` (or a dict of its fields); default config if None.
         obs_type: ``"state"`` or ``"pixels_agent_pos"`` (adds the top camera).
         render_mode: None or ``"rgb_array"``.
@@ -123,8 +110,7 @@ class CsdwSimEnv(gym.Env):
         terminate_on_success: bool = True,
         image_size: tuple[int, int] = (240, 320),
     ) -> None:
-        if task not in TASKS:
-            raise ConfigError(f"unknown task {task!r}; expected one of {TASKS}", field="task")
+        meta = task_meta(task)
         if obs_type not in ("state", "pixels_agent_pos"):
             raise ConfigError(
                 f"obs_type must be 'state' or 'pixels_agent_pos', got {obs_type!r}",
@@ -144,10 +130,12 @@ class CsdwSimEnv(gym.Env):
         self.render_mode = render_mode
         self.terminate_on_success = terminate_on_success
         self.image_size = tuple(image_size)
-        self.stage_names = TASK_STAGES[task]
-        self.model = mujoco.MjModel.from_xml_string(mjcf.scene_xml(task, self.config))
+        self.sim_task: SimTask = get_task(task).make()
+        self.stage_names = self.sim_task.stages
+        self.model = scene.build_model(self.sim_task, self.config)
         self.data = mujoco.MjData(self.model)
         self._index()
+        self.sim_task.bind(self)
         self._renderer = None
         self.record_samples = False
         self.state_samples: list[tuple[float, np.ndarray]] = []
@@ -156,12 +144,12 @@ class CsdwSimEnv(gym.Env):
         hi = np.ones(14, dtype=np.float32)
         for s in range(2):
             for j in range(6):
-                lo[7 * s + j], hi[7 * s + j] = mjcf.JOINT_RANGES[j]
+                lo[7 * s + j], hi[7 * s + j] = scene.JOINT_RANGES[j]
         self.action_space = gym.spaces.Box(lo, hi, dtype=np.float32)
         spaces = {
             "agent_pos": gym.spaces.Box(-np.inf, np.inf, (14,), dtype=np.float32),
             "environment_state": gym.spaces.Box(
-                -np.inf, np.inf, (7 * len(OBJECTS[task]),), dtype=np.float32
+                -np.inf, np.inf, (7 * len(self.sim_task.objects),), dtype=np.float32
             ),
         }
         if obs_type == "pixels_agent_pos":
@@ -170,11 +158,24 @@ class CsdwSimEnv(gym.Env):
                 {"top": gym.spaces.Box(0, 255, (h, w, 3), dtype=np.uint8)}
             )
         self.observation_space = gym.spaces.Dict(spaces)
-        self.time_limit = float(self.config.time_limit_s[task])
+        self.time_limit = float(self.config.time_limit_s.get(task, meta.time_limit_s))
+
+    def __getattr__(self, name: str):
+        # the task's state and probes (engaged, ins_cfg, axial_stiffness(), ...); only
+        # reached for names the env itself lacks
+        if name.startswith("__") or "sim_task" not in self.__dict__:
+            raise AttributeError(name)
+        try:
+            return getattr(self.__dict__["sim_task"], name)
+        except AttributeError:
+            raise AttributeError(
+                f"{type(self).__name__} of {self.task} has no attribute {name!r}"
+            ) from None
 
     # ------------------------------------------------------------------ indexing
 
-    def _id(self, kind: mujoco.mjtObj, name: str) -> int:
+    def model_id(self, kind: mujoco.mjtObj, name: str) -> int:
+        """The id of the model element ``name`` of type ``kind`` (KeyError if absent)."""
         i = mujoco.mj_name2id(self.model, kind, name)
         if i < 0:
             raise KeyError(f"{name} not in the model")
@@ -197,78 +198,45 @@ class CsdwSimEnv(gym.Env):
         self.grasp_site = {}
         act_arm, act_finger = [], []
         for side in SIDES:
-            jids = [self._id(J, f"{side}_{n}") for n in ARM_JOINTS]
+            jids = [self.model_id(J, f"{side}_{n}") for n in ARM_JOINTS]
             self.arm_qadr[side] = np.array([m.jnt_qposadr[j] for j in jids])
             self.arm_dof[side] = np.array([m.jnt_dofadr[j] for j in jids])
-            fj = [self._id(J, f"{side}_finger_{k}") for k in "ab"]
+            fj = [self.model_id(J, f"{side}_finger_{k}") for k in "ab"]
             self.finger_qadr[side] = np.array([m.jnt_qposadr[j] for j in fj])
             self.finger_dof[side] = np.array([m.jnt_dofadr[j] for j in fj])
-            self.hand_body[side] = self._id(B, f"{side}_hand")
-            self.grasp_site[side] = self._id(S, f"{side}_grasp")
-            act_arm.append([self._id(A, f"{side}_{n}") for n in ARM_JOINTS])
-            act_finger.append([self._id(A, f"{side}_finger_{k}") for k in "ab"])
+            self.hand_body[side] = self.model_id(B, f"{side}_hand")
+            self.grasp_site[side] = self.model_id(S, f"{side}_grasp")
+            act_arm.append([self.model_id(A, f"{side}_{n}") for n in ARM_JOINTS])
+            act_finger.append([self.model_id(A, f"{side}_finger_{k}") for k in "ab"])
         self._act_arm = np.array(act_arm)  # (2, 6)
         self._act_finger = np.array(act_finger)  # (2, 2)
         self._n_robot_act = 16
         self.half_open = cfg.gripper.max_opening / 2
-        self.obj_bodies = np.array([self._id(B, n) for n in OBJECTS[self.task]])
-        widths = GRASPABLES[self.task]
-        pkg_w = 2 * cfg.package.segment_half_size[1]
+        self.obj_bodies = np.array([self.model_id(B, n) for n in self.sim_task.objects])
         self.graspables = []
-        for name, width in widths.items():
+        for name in self.sim_task.graspables:
+            body = self.model_id(B, name)
             self.graspables.append(
                 {
                     "name": name,
-                    "body": self._id(B, name),
-                    "root": int(m.body_rootid[self._id(B, name)]),
-                    "width": pkg_w if width is None else width,
-                    "site": {s: self._id(S, f"{name}_grasp_{s}") for s in SIDES},
-                    "eq": {s: self._id(E, f"{s}_holds_{name}") for s in SIDES},
+                    "body": body,
+                    "root": int(m.body_rootid[body]),
+                    "width": self.sim_task.grasp_width(name, cfg),
+                    "site": {s: self.model_id(S, f"{name}_grasp_{s}") for s in SIDES},
+                    "eq": {s: self.model_id(E, f"{s}_holds_{name}") for s in SIDES},
                 }
             )
-        # free joints of the objects, for randomised starts
-        self.free_qadr = {}
-        for n in ("plug", "conn_a", "conn_b", "pkg_0"):
-            j = mujoco.mj_name2id(m, J, n)
-            if j >= 0:
-                self.free_qadr[n] = int(m.jnt_qposadr[j])
         # geom categories from their collision bits: 1 env, 2 object, 4 pad
         self.geom_cat = m.geom_contype.copy()
         self.geom_root = m.body_rootid[m.geom_bodyid].copy()
         self.pad_side = np.full(m.ngeom, -1)
         for si, side in enumerate(SIDES):
             for k in "ab":
-                self.pad_side[self._id(mujoco.mjtObj.mjOBJ_GEOM, f"{side}_pad_{k}")] = si
-        self.ins = None
-        if self.task in ("cable_insertion", "connector_mating"):
-            pre, plug, tip, axis = (
-                ("socket", "plug", "plug_tip", (1.0, 0.0, 0.0))
-                if self.task == "cable_insertion"
-                else ("conn_a", "conn_b", "conn_b_tip", (-1.0, 0.0, 0.0))
-            )
-            jid = self._id(J, f"{pre}_slide")
-            self.ins = _Insertion(
-                mouth_site=self._id(S, "socket_mouth" if pre == "socket" else "conn_a_mouth"),
-                slide_qadr=int(m.jnt_qposadr[jid]),
-                slide_dof=int(m.jnt_dofadr[jid]),
-                slide_jid=jid,
-                detent_act=self._id(A, f"{pre}_detent"),
-                engage_eq=self._id(E, f"{pre}_engage"),
-                plug_body=self._id(B, plug),
-                tip_site=self._id(S, tip),
-                axis_local=np.array(axis),
-            )
-            self.ins_cfg = cfg.insertion(self.task)
-            self._slide_range0 = m.jnt_range[jid].copy()
-        if self.task == "package_transfer":
-            self.pkg_geoms = np.array(
-                [self._id(mujoco.mjtObj.mjOBJ_GEOM, f"pkg_{i}") for i in range(3)]
-            )
-            self.pkg_bodies = np.array([self._id(B, f"pkg_{i}") for i in range(3)])
+                self.pad_side[self.model_id(mujoco.mjtObj.mjOBJ_GEOM, f"{side}_pad_{k}")] = si
         self.substeps = cfg.substeps
         self.sample_every = cfg.physics_hz // STATE_HZ
         self.latency_steps = round(cfg.latency_ms * cfg.physics_hz / 1000.0)
-        self.home_q = np.array(mjcf.HOME_Q)
+        self.home_q = np.array(scene.HOME_Q)
 
     # ----------------------------------------------------------------- gym API
 
@@ -281,10 +249,7 @@ class CsdwSimEnv(gym.Env):
             d.qpos[self.arm_qadr[side]] = self.home_q
         home_action = self.home_action()
         d.ctrl[: self._n_robot_act] = self._ctrl(home_action)
-        if self.ins is not None:
-            m.jnt_range[self.ins.slide_jid] = self._slide_range0
-            d.ctrl[self.ins.detent_act] = self.ins_cfg.detent_depth
-        self._place_objects()
+        self.sim_task.reset()
         mujoco.mj_forward(m, d)
         mujoco.mj_step(m, d, int(0.1 * cfg.physics_hz))  # settle objects on the table
         d.time = 0.0
@@ -294,9 +259,7 @@ class CsdwSimEnv(gym.Env):
         self.held: dict[str, int | None] = {"left": None, "right": None}
         self._hold_since = {"left": -1.0, "right": -1.0}
         self._last_release = -10.0
-        self.engaged = self.yielded = self.latched = False
         self.stages = dict.fromkeys(self.stage_names, False)
-        self._pkg_prev = None
         self.state_samples = []
         if self.record_samples:
             self.state_samples.append((0.0, self.agent_pos()))
@@ -326,7 +289,7 @@ class CsdwSimEnv(gym.Env):
                 self._on_sample()
         self._steps += 1
         phase = self._phase()
-        self._update_stages()
+        self.sim_task.update_stages(self.stages)
         obs = self._obs()
         info = self._info(phase)
         success = bool(self.stages[self.stage_names[-1]])
@@ -396,23 +359,19 @@ class CsdwSimEnv(gym.Env):
         self._renderer.update_scene(self.data, camera="top")
         return self._renderer.render().copy()
 
-    def _place_objects(self) -> None:
+    def place_free_body(self, name: str, x: float, y: float, z: float) -> None:
+        """Put the free body ``name`` (its free joint has the same name) at a jittered start.
+
+        Draws from ``np_random``: x offset, y offset, then yaw, each uniform within
+        ``object_start_jitter`` / ``object_yaw_jitter_deg``; the task calls it
+        from :meth:`SimTask.reset`, in a fixed order.
+        """
         rng, cfg, d = self.np_random, self.config, self.data
         j = cfg.object_start_jitter
         yj = math.radians(cfg.object_yaw_jitter_deg)
-
-        def put(name: str, x: float, y: float, z: float) -> None:
-            a = self.free_qadr[name]
-            d.qpos[a : a + 3] = (x + rng.uniform(-j, j), y + rng.uniform(-j, j), z)
-            d.qpos[a + 3 : a + 7] = _quat_yaw(rng.uniform(-yj, yj))
-
-        if self.task == "cable_insertion":
-            put("plug", -0.15, 0.08, mjcf.PLUG_HALF[2])
-        elif self.task == "connector_mating":
-            put("conn_a", -0.17, -0.08, mjcf.CONN_A_HALF[2])
-            put("conn_b", 0.17, -0.08, mjcf.CONN_B_HALF[2])
-        else:
-            put("pkg_0", -0.22, 0.0, cfg.package.segment_half_size[2])
+        a = int(self.model.jnt_qposadr[self.model_id(mujoco.mjtObj.mjOBJ_JOINT, name)])
+        d.qpos[a : a + 3] = (x + rng.uniform(-j, j), y + rng.uniform(-j, j), z)
+        d.qpos[a + 3 : a + 7] = _quat_yaw(rng.uniform(-yj, yj))
 
     # --------------------------------------------------------- physics events
 
@@ -420,8 +379,7 @@ class CsdwSimEnv(gym.Env):
         if self.record_samples:
             self.state_samples.append((self._n / self.config.physics_hz, self.agent_pos()))
         self._grasp_logic()
-        if self.ins is not None:
-            self._insertion_logic()
+        self.sim_task.on_sample()
 
     def _opening(self, side: str) -> float:
         return float(self.data.qpos[self.finger_qadr[side]].sum())
@@ -442,7 +400,7 @@ class CsdwSimEnv(gym.Env):
                     if np.linalg.norm(d.site_xpos[obj["site"][side]] - hand) > g.capture_radius:
                         continue
                     mujoco.mj_kinematics(m, d)
-                    pos, quat = _rel_pose(d, self.hand_body[side], obj["body"])
+                    pos, quat = rel_pose(d, self.hand_body[side], obj["body"])
                     eq = obj["eq"][side]
                     m.eq_data[eq, 0:3] = 0.0
                     m.eq_data[eq, 3:6] = pos
@@ -458,88 +416,17 @@ class CsdwSimEnv(gym.Env):
                     self.held[side] = None
                     self._last_release = float(d.time)
 
-    def tip_in_mouth(self) -> tuple[np.ndarray, np.ndarray]:
-        """Plug tip position and plug axis in the socket (mouth) frame: ``(3,), (3,)``."""
-        d, ins = self.data, self.ins
-        pm = d.site_xpos[ins.mouth_site]
-        rm = d.site_xmat[ins.mouth_site].reshape(3, 3)
-        tip = rm.T @ (d.site_xpos[ins.tip_site] - pm)
-        axis = rm.T @ (d.xmat[ins.plug_body].reshape(3, 3) @ ins.axis_local)
-        return tip, axis
-
-    def depth(self) -> float:
-        """Engaged plug depth along the socket axis (m); NaN when not engaged."""
-        if self.ins is None or not self.engaged:
-            return float("nan")
-        return float(self.data.qpos[self.ins.slide_qadr])
-
-    def _insertion_logic(self) -> None:
-        m, d, ins, c = self.model, self.data, self.ins, self.ins_cfg
-        if not self.engaged:
-            tip, axis = self.tip_in_mouth()
-            if stages.captured(tip, axis, c):
-                d.qpos[ins.slide_qadr] = float(np.clip(tip[0], -0.01, c.seat_depth))
-                d.qvel[ins.slide_dof] = 0.0
-                mujoco.mj_kinematics(m, d)
-                carriage = m.jnt_bodyid[ins.slide_jid]
-                pos, quat = _rel_pose(d, carriage, ins.plug_body)
-                m.eq_data[ins.engage_eq, 0:3] = 0.0
-                m.eq_data[ins.engage_eq, 3:6] = pos
-                m.eq_data[ins.engage_eq, 6:10] = quat
-                d.eq_active[ins.engage_eq] = 1
-                self.engaged = True
-            return
-        depth = float(d.qpos[ins.slide_qadr])
-        if self.latched:
-            return
-        if not self.yielded and stages.detent_yielded(depth, c):
-            self.yielded = True
-            d.ctrl[ins.detent_act] = 1.0  # force range [-F, 0] clips the pull to 0: off
-        if self.yielded and stages.seated(depth, c):
-            self.latched = True
-            m.jnt_range[ins.slide_jid] = (c.seat_depth - 0.002, c.seat_depth)
-            return
-        if self.yielded and depth < c.detent_depth - 0.001:
-            self.yielded = False
-            d.ctrl[ins.detent_act] = c.detent_depth
-        if depth < -0.008:
-            d.eq_active[ins.engage_eq] = 0
-            self.engaged = False
-
-    def axial_stiffness(self, sides: tuple[str, ...] | None = None) -> float:
-        """Arm stiffness ``K_ax`` (N/m) mapped onto the insertion axis at the current pose.
-
-        ``1 / sum_arms a^T J K^-1 J^T a`` with ``J`` the translational Jacobian
-        of the arm's grasp point, ``K`` the diagonal joint stiffness and ``a``
-        the socket axis; arms holding the two halves act in series.
-        """
-        if self.ins is None:
-            raise ValueError(f"{self.task} has no insertion axis")
-        m, d = self.model, self.data
-        mujoco.mj_forward(m, d)
-        a = d.site_xmat[self.ins.mouth_site].reshape(3, 3)[:, 0]
-        k = np.asarray(self.config.arm.stiffness)
-        sides = sides or (("right",) if self.task == "cable_insertion" else SIDES)
-        jp = np.zeros((3, m.nv))
-        compliance = 0.0
-        for side in sides:
-            mujoco.mj_jacSite(m, d, jp, None, self.grasp_site[side])
-            jac = jp[:, self.arm_dof[side]]
-            compliance += float(a @ jac @ np.diag(1.0 / k) @ jac.T @ a)
-        return 1.0 / compliance
-
     # ---------------------------------------------------- stages and phases
 
-    def _held_roots(self) -> set[int]:
+    def held_roots(self) -> set[int]:
+        """Root bodies of the objects the hands hold now."""
         return {self.graspables[k]["root"] for k in self.held.values() if k is not None}
 
     def _phase(self) -> int:
         d = self.data
         t = float(d.time)
-        held_roots = self._held_roots()
-        constrained = bool(
-            self.ins is not None and self.engaged and not self.latched and held_roots
-        )
+        held_roots = self.held_roots()
+        constrained = bool(self.sim_task.constrained() and held_roots)
         touching = [set(), set()]
         pressed = 0.0
         if d.ncon:
@@ -569,44 +456,12 @@ class CsdwSimEnv(gym.Env):
             held_root = None if held is None else self.graspables[held]["root"]
             if self._applied_grip[si] > 0.5 and any(r != held_root for r in touching[si]):
                 grasping = True
-        return stages.phase_code(
+        return phase_code(
             constrained=constrained,
             grasping=grasping,
             holding=bool(held_roots),
             recently_released=(not held_roots) and t - self._last_release < 1.0,
         )
-
-    def package_bottom(self) -> float:
-        """Lowest point (m) of the package's segment boxes."""
-        d = self.data
-        half = np.asarray(self.config.package.segment_half_size)
-        zs = d.geom_xpos[self.pkg_geoms, 2]
-        rz = np.abs(d.geom_xmat[self.pkg_geoms].reshape(-1, 3, 3)[:, 2, :]) @ half
-        return float(np.min(zs - rz))
-
-    def _update_stages(self) -> None:
-        s = self.stages
-        if self.ins is not None:
-            s["alignment"] = s["alignment"] or self.engaged
-            s["full_insertion"] = s["full_insertion"] or self.latched
-            return
-        held = bool(self._held_roots())
-        pos = self.data.xpos[self.pkg_bodies].copy()
-        prev = self._pkg_prev if self._pkg_prev is not None else pos
-        vel = (pos - prev) * COMMAND_HZ
-        self._pkg_prev = pos
-        pk = self.config.package
-        s["pickup"] = s["pickup"] or stages.lifted(self.package_bottom(), held, pk)
-        if s["pickup"] and not s["placement"]:
-            s["placement"] = stages.placed(
-                pos,
-                vel,
-                held,
-                mjcf.TRAY_POS[:2],
-                mjcf.TRAY_INNER_HALF,
-                mjcf.TRAY_WALL_HEIGHT,
-                pk,
-            )
 
     def _info(self, phase: int) -> dict:
         return {
@@ -618,6 +473,6 @@ class CsdwSimEnv(gym.Env):
             "held": {
                 s: (None if k is None else self.graspables[k]["name"]) for s, k in self.held.items()
             },
-            "engaged": bool(self.engaged),
-            "latched": bool(self.latched),
+            "engaged": bool(self.sim_task.engaged),
+            "latched": bool(self.sim_task.latched),
         }

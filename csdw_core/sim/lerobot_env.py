@@ -17,7 +17,7 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
 from csdw_core.sim import resolve_task
 from csdw_core.sim.config import COMMAND_HZ
-from csdw_core.sim.env import OBJECTS
+from csdw_core.sim.env import task_objects
 
 
 @EnvConfig.register_subclass("csdw")
@@ -52,7 +52,7 @@ class CsdwEnvConfig(EnvConfig):
             )
         self.features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(14,))
         self.features["environment_state"] = PolicyFeature(
-            type=FeatureType.ENV, shape=(7 * len(OBJECTS[short]),)
+            type=FeatureType.ENV, shape=(7 * len(task_objects(short)),)
         )
         if self.obs_type == "pixels_agent_pos":
             self.features["pixels/top"] = PolicyFeature(

@@ -36,8 +36,10 @@ from mcap_ros2.writer import Writer
 
 from csdw_core.errors import OutputExistsError
 from csdw_core.io.atomic import atomic_path, write_text_atomic
+from csdw_core.progress import progress_bar
 from csdw_core.sim.config import COMMAND_HZ, SimConfig
-from csdw_core.sim.env import CHANNELS, OBJECTS, SIDES, TASK_TEXT
+from csdw_core.sim.env import CHANNELS, SIDES, task_objects
+from csdw_core.sim.tasks import task_meta
 from csdw_core.sim.teleop import Demo, run_demo
 
 _TIME = "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
@@ -95,7 +97,7 @@ def _joint_names(side: str) -> list[str]:
 
 def topic_map(task: str, pixels: bool = False) -> dict:
     """The ingest topic map of the recorded logs (ARCHITECTURE.md TopicMap shape)."""
-    objs = OBJECTS[task]
+    objs = task_objects(task)
     names = [f"{o}.{k}" for o in objs for k in ("x", "y", "z", "qw", "qx", "qy", "qz")]
     tm: dict = {
         "time_source": "log_time",
@@ -215,7 +217,7 @@ def write_mcap(demo: Demo, path: str | Path, *, overwrite: bool = False) -> Path
         "episode",
         {
             "task": demo.task,
-            "task_text": TASK_TEXT[demo.task],
+            "task_text": task_meta(demo.task).text,
             "seed": str(demo.seed),
             "success": str(bool(demo.success)).lower(),
         },
@@ -287,30 +289,8 @@ def record_episodes(
             )
     write_topic_map(out, task, pixels, overwrite=overwrite or resume)
     files = []
-    bar = None
-    if progress:
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeRemainingColumn,
-        )
-
-        from csdw_core.cli.app import err_console
-
-        bar = Progress(
-            TextColumn(f"simulate {task}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeRemainingColumn(),
-            TextColumn("{task.fields[status]}"),
-            console=err_console,
-        )
-        bar.start()
-        job = bar.add_task("episodes", total=len(seeds), status="")
     ok = failed = 0
-    try:
+    with progress_bar(f"simulate {task}", len(seeds), enabled=progress) as advance:
         for seed in seeds:
             path = episode_path(out, task, seed)
             if resume and path.exists():
@@ -324,9 +304,5 @@ def record_episodes(
                 if demo.success or keep_failed:
                     write_mcap(demo, path, overwrite=overwrite)
                     files.append(path)
-            if bar is not None:
-                bar.update(job, advance=1, status=f"ok {ok} failed {failed}")
-    finally:
-        if bar is not None:
-            bar.stop()
+            advance(1, status=f"ok {ok} failed {failed}")
     return files

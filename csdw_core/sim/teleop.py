@@ -12,6 +12,10 @@ beyond the seat and holds that command until the latch engages (pushing
 further if it does not), then relaxes the command back to the measured pose
 and lets go.
 
+Each task's script (the order of skills: grasp, hand over, insert, place) is
+``script.py`` in its folder (``csdw_core/sim/tasks/<task>/``); the skills they
+compose are the :class:`Operator`'s methods here.
+
 Public API: :func:`run_demo` ``(task, seed, config=None) -> Demo``.
 """
 
@@ -25,9 +29,10 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from csdw_core.sim import mjcf
+from csdw_core.sim import scene
 from csdw_core.sim.config import COMMAND_HZ, SimConfig
 from csdw_core.sim.env import SIDES, CsdwSimEnv
+from csdw_core.sim.tasks import SCRIPTS
 
 Script = Generator[None, None, None]
 DT = 1.0 / COMMAND_HZ
@@ -107,7 +112,7 @@ def _slerp(r0: np.ndarray, r1: np.ndarray, s: float) -> np.ndarray:
     return _axis_rotation(_rotvec(r1 @ r0.T) * s) @ r0
 
 
-def _align(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def align(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The smallest rotation taking unit vector ``a`` onto unit vector ``b``."""
     a = a / np.linalg.norm(a)
     b = b / np.linalg.norm(b)
@@ -135,8 +140,8 @@ class Operator:
         self.q = {s: env.home_q.copy() for s in SIDES}
         self.grip = dict.fromkeys(SIDES, 0.0)
         self.speed = float(rng.uniform(*self.cfg.speed))
-        self.lo = np.array([r[0] for r in mjcf.JOINT_RANGES])
-        self.hi = np.array([r[1] for r in mjcf.JOINT_RANGES])
+        self.lo = np.array([r[0] for r in scene.JOINT_RANGES])
+        self.hi = np.array([r[1] for r in scene.JOINT_RANGES])
         self.target = {s: self.fk(s, self.q[s]) for s in SIDES}
         self.tremor = {s: np.zeros(3) for s in SIDES}
         self._jp = np.zeros((3, self.m.nv))
@@ -331,6 +336,24 @@ class Operator:
         yield from self.move({side: (up, r)}, min_s=0.4, hesitate=False)
         return ok
 
+    def handover(
+        self, obj: str, giver: str, taker: str, obj_goal_r: np.ndarray
+    ) -> Generator[None, None, bool]:
+        """Bring ``obj`` (held by ``giver``) to the handover pose; ``taker`` grasps it; giver lets go."""
+        rel = self.in_hand(giver, obj)
+        center = np.array([-0.02, -0.02, 0.2]) + self.jitter()
+        p_obj_goal = center
+        goal = self.hand_for((p_obj_goal, obj_goal_r), rel)
+        via = {giver: (self.target[giver][0] + goal[0]) / 2 + [0, 0, 0.06] + self.jitter()}
+        yield from self.move({giver: goal}, via=via)
+        yield from self.hold(self.rng.uniform(0.1, 0.4))
+        ok = yield from self.grasp(taker, obj, h_pre=self.rng.uniform(0.04, 0.06))
+        if not ok:
+            return False
+        back = np.array([-0.06 if giver == "left" else 0.06, 0.0, 0.06])
+        ok = yield from self.release(giver, retreat=back)
+        return ok
+
     def insert(
         self, side: str, plug: str, tip_site: str, tip_axis: np.ndarray, mouth: str
     ) -> Generator[None, None, bool]:
@@ -343,7 +366,7 @@ class Operator:
         def plug_goal(depth: float) -> tuple[np.ndarray, np.ndarray]:
             pm, rm = self.site_pose(mouth)
             _, rb = self.body_pose(plug)
-            r_goal = _align(rb @ tip_axis, rm[:, 0]) @ rb
+            r_goal = align(rb @ tip_axis, rm[:, 0]) @ rb
             p_goal = pm + rm[:, 0] * depth - r_goal @ p_tip_local
             return p_goal, r_goal
 
@@ -428,114 +451,6 @@ def _along(pts: list[np.ndarray], s: float) -> np.ndarray:
             return a + (b - a) * (d / ln if ln > 0 else 1.0)
         d -= ln
     return pts[-1].copy()
-
-
-# ------------------------------------------------------------------ scripts
-
-
-def _handover(
-    op: Operator, obj: str, giver: str, taker: str, obj_goal_r: np.ndarray
-) -> Generator[None, None, bool]:
-    """Bring ``obj`` (held by ``giver``) to the handover pose; ``taker`` grasps it; giver lets go."""
-    rel = op.in_hand(giver, obj)
-    center = np.array([-0.02, -0.02, 0.2]) + op.jitter()
-    p_obj_goal = center
-    goal = op.hand_for((p_obj_goal, obj_goal_r), rel)
-    via = {giver: (op.target[giver][0] + goal[0]) / 2 + [0, 0, 0.06] + op.jitter()}
-    yield from op.move({giver: goal}, via=via)
-    yield from op.hold(op.rng.uniform(0.1, 0.4))
-    ok = yield from op.grasp(taker, obj, h_pre=op.rng.uniform(0.04, 0.06))
-    if not ok:
-        return False
-    back = np.array([-0.06 if giver == "left" else 0.06, 0.0, 0.06])
-    ok = yield from op.release(giver, retreat=back)
-    return ok
-
-
-def script_cable_insertion(op: Operator) -> Script:
-    yield from op.hold(op.rng.uniform(0.2, 0.5))
-    if not (yield from op.grasp("left", "plug")):
-        return
-    p, r = op.target["left"]
-    yield from op.move({"left": (p + np.array([0, 0, op.rng.uniform(0.06, 0.1)]), r)}, min_s=0.4)
-    if not (yield from _handover(op, "plug", "left", "right", np.eye(3))):
-        return
-    home_l = op.fk("left", op.env.home_q)
-    yield from op.move({"left": home_l}, hesitate=False)
-    if not (
-        yield from op.insert("right", "plug", "plug_tip", np.array([1.0, 0, 0]), "socket_mouth")
-    ):
-        return
-    yield from op.release("right", retreat=np.array([0.04, 0.0, 0.07]))
-
-
-def script_connector_mating(op: Operator) -> Script:
-    yield from op.hold(op.rng.uniform(0.2, 0.5))
-    # both hands pick their half (the operator moves both at once)
-    okl = yield from op.grasp("left", "conn_a")
-    if not okl:
-        return
-    okr = yield from op.grasp("right", "conn_b")
-    if not okr:
-        return
-    # present A with its mouth facing +x, B behind it facing A
-    rel_a = op.in_hand("left", "conn_a")
-    pa = np.array([-0.07, -0.02, 0.17]) + op.jitter(0.5)
-    goal_a = op.hand_for((pa, np.eye(3)), rel_a)
-    rel_b = op.in_hand("right", "conn_b")
-    pb = (
-        pa + np.array([mjcf.CONN_A_HALF[0] + mjcf.CONN_B_HALF[0] + 0.06, 0.0, 0.0]) + op.jitter(0.5)
-    )
-    goal_b = op.hand_for((pb, np.eye(3)), rel_b)
-    via = {
-        "left": (op.target["left"][0] + goal_a[0]) / 2 + [0, 0, 0.06],
-        "right": (op.target["right"][0] + goal_b[0]) / 2 + [0, 0, 0.06],
-    }
-    yield from op.move({"left": goal_a, "right": goal_b}, via=via)
-    yield from op.hold(op.rng.uniform(0.2, 0.4))
-    if not (
-        yield from op.insert(
-            "right", "conn_b", "conn_b_tip", np.array([-1.0, 0, 0]), "conn_a_mouth"
-        )
-    ):
-        return
-    yield from op.release("right", retreat=np.array([0.05, 0.0, 0.06]))
-
-
-def script_package_transfer(op: Operator) -> Script:
-    yield from op.hold(op.rng.uniform(0.2, 0.5))
-    if not (yield from op.grasp("left", "pkg_0")):
-        return
-    p, r = op.target["left"]
-    yield from op.move({"left": (p + np.array([0, 0, op.rng.uniform(0.1, 0.14)]), r)}, min_s=0.5)
-    _, rb = op.body_pose("pkg_0")
-    r_goal = _align(rb @ [1.0, 0, 0] * [1, 1, 0], np.array([1.0, 0, 0])) @ rb
-    if (
-        not (yield from _handover(op, "pkg_2", "left", "right", r_goal))
-        and op.env.held["right"] is None
-    ):
-        return
-    home_l = op.fk("left", op.env.home_q)
-    yield from op.move({"left": home_l}, hesitate=False)
-    # carry over the tray: the package's middle above the tray centre, then lower and let go
-    tx, ty, _ = mjcf.TRAY_POS
-    rel = op.in_hand("right", "pkg_2")
-    _, rb = op.body_pose("pkg_2")
-    above = np.array([tx + 0.055, ty, 0.16]) + op.jitter(0.5) * [1, 1, 0]
-    goal = op.hand_for((above, rb), rel)
-    yield from op.move({"right": goal})
-    drop = goal[0] + [0, 0, -op.rng.uniform(0.06, 0.09)]
-    yield from op.move({"right": (drop, goal[1])}, speed=0.6 * op.speed)
-    yield from op.hold(op.rng.uniform(0.1, 0.3))
-    yield from op.release("right", retreat=np.array([0.0, 0.0, 0.08]))
-    yield from op.wait(lambda: op.env.stages["placement"], timeout=2.0)
-
-
-SCRIPTS: dict[str, Callable[[Operator], Script]] = {
-    "cable_insertion": script_cable_insertion,
-    "connector_mating": script_connector_mating,
-    "package_transfer": script_package_transfer,
-}
 
 
 def run_demo(
