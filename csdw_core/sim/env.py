@@ -103,7 +103,7 @@ class CsdwSimEnv(gym.Env):
 
     def __init__(
         self,
-        task: str = "cable_insertion",
+        task: str,
         config: SimConfig | dict | None = None,
         obs_type: str = "state",
         render_mode: str | None = None,

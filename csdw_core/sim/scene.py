@@ -8,7 +8,8 @@ parses the result into a :class:`mujoco.MjSpec` and applies the
 :class:`~csdw_core.sim.config.SimConfig` knobs to it: the robot's here
 (:func:`configure_robot`), the task's in its ``configure_scene``. The XML files
 hold the default config's values, so they load on their own in MuJoCo's viewer.
-``python -m csdw_core.sim.scene TASK`` prints the configured MJCF of one task.
+``python -m csdw_core.sim.scene TASK`` prints the configured MJCF of one task
+(MuJoCo's writer rounds numbers for display; the env compiles the spec itself).
 
 Knob values pass through :func:`mjcf_float` (6 significant digits): the model
 is the one MuJoCo compiles from MJCF text written at that precision, as the
@@ -173,5 +174,6 @@ if __name__ == "__main__":  # pragma: no cover
 
     from csdw_core.sim.tasks import get_task
 
-    name = sys.argv[1] if len(sys.argv) > 1 else "cable_insertion"
-    print(scene_spec(get_task(name)(), SimConfig()).to_xml())
+    if len(sys.argv) != 2:
+        sys.exit("usage: python -m csdw_core.sim.scene TASK")
+    print(scene_spec(get_task(sys.argv[1]).make(), SimConfig()).to_xml())

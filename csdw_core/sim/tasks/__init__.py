@@ -131,10 +131,30 @@ def register_task_folder(folder: str | Path) -> TaskEntry:
         entry = get_task(meta.name)
     except Exception:
         sim_registry.unregister_meta(meta.name)
+        _forget_modules(meta)
         raise
     TASK_TEXT[meta.name] = meta.text
     register_gym(meta)
     return entry
+
+
+def unregister_task(name: str) -> None:
+    """Remove a task added by :func:`register_task_folder` (its gym ids too); built-ins stay."""
+    import gymnasium as gym
+
+    meta = task_meta(name)
+    sim_registry.unregister_meta(name)
+    _LOADED.pop(name, None)
+    TASK_TEXT.pop(name, None)
+    for gym_id in (meta.gym_id, meta.lerobot_id):
+        gym.registry.pop(gym_id, None)
+    _forget_modules(meta)
+
+
+def _forget_modules(meta: TaskMeta) -> None:
+    pkg = _package_name(meta)
+    for mod in [m for m in sys.modules if m == pkg or m.startswith(pkg + ".")]:
+        del sys.modules[mod]
 
 
 class _Scripts(Mapping):
