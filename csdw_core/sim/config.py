@@ -211,11 +211,8 @@ class SimConfig(_Cfg):
     """Half-range (m) of the uniform random start position of each object."""
     object_yaw_jitter_deg: float = Field(15.0, ge=0, le=45)
     """Half-range (degrees) of the random start yaw of each object."""
-    time_limit_s: dict[str, float] = Field(
-        default_factory=lambda: {t.name: t.time_limit_s for t in BUILTIN_TASKS}
-    )
-    """Episode time limit per task (s): ``truncated`` when reached. Defaults from each task's
-    ``task.toml``; a task registered at run time and missing here uses its own default."""
+    time_limit_s: dict[str, float] = {t.name: t.time_limit_s for t in BUILTIN_TASKS}
+    """Episode time limit per task (s): ``truncated`` when reached."""
     contact_force_threshold: float = Field(2.0, gt=0)
     """Normal force (N) above which a held object's contact with the environment counts as
     ``constrained_contact`` (an object resting on the table while grasped does not)."""
@@ -249,12 +246,3 @@ class SimConfig(_Cfg):
     def substeps(self) -> int:
         """Physics steps per command period."""
         return self.physics_hz // COMMAND_HZ
-
-    def insertion(self, task: str) -> InsertionConfig:
-        """The engagement config of an insertion task (its ``InsertionTask.config_field``)."""
-        from csdw_core.sim.tasks import get_task
-
-        cls = get_task(task).task_cls
-        if not hasattr(cls, "insertion_config"):
-            raise ValueError(f"{task} has no insertion")
-        return cls.insertion_config(self)

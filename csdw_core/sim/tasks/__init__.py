@@ -26,7 +26,9 @@ from csdw_core.sim_registry import BUILTIN_TASKS, TASKS_DIR, TaskMeta, read_task
 
 if TYPE_CHECKING:
     from csdw_core.sim.tasks.base import SimTask
-    from csdw_core.sim.teleop import Operator, Script
+
+ScriptFn = Callable[..., Iterator[None]]
+"""A task's scripted operator: ``script(op: csdw_core.sim.teleop.Operator)`` generator function."""
 
 
 @dataclass(frozen=True)
@@ -35,7 +37,7 @@ class TaskEntry:
 
     meta: TaskMeta
     task_cls: type[SimTask]
-    script: Callable[[Operator], Script]
+    script: ScriptFn
 
     def make(self) -> SimTask:
         """A fresh task instance (one per env)."""
@@ -160,7 +162,7 @@ def _forget_modules(meta: TaskMeta) -> None:
 class _Scripts(Mapping):
     """Task name -> scripted operator, over the registry."""
 
-    def __getitem__(self, name: str) -> Callable[[Operator], Script]:
+    def __getitem__(self, name: str) -> ScriptFn:
         if name not in sim_registry.registered():
             raise KeyError(name)
         return get_task(name).script
@@ -172,5 +174,5 @@ class _Scripts(Mapping):
         return len(sim_registry.registered())
 
 
-SCRIPTS: Mapping[str, Callable[[Operator], Script]] = _Scripts()
+SCRIPTS: Mapping[str, ScriptFn] = _Scripts()
 """The scripted operator of each registered task (``script(op)`` generator functions)."""

@@ -14,15 +14,39 @@ per-episode state; :meth:`SimTask.bind` gives it the env once the model exists.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, ClassVar, Protocol
 
 from csdw_core.sim_registry import TaskMeta
 
 if TYPE_CHECKING:
     import mujoco
+    import numpy as np
 
     from csdw_core.sim.config import SimConfig
-    from csdw_core.sim.env import CsdwSimEnv
+
+
+class SimEnv(Protocol):
+    """What the env core offers a task (:class:`csdw_core.sim.env.CsdwSimEnv` implements it)."""
+
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    config: SimConfig
+    grasp_site: dict[str, int]
+    """Grasp-site id of each hand."""
+    arm_dof: dict[str, np.ndarray]
+    """``(6,)`` dof addresses of each arm's joints."""
+
+    def model_id(self, kind: mujoco.mjtObj, name: str) -> int:
+        """The id of a named model element (KeyError if absent)."""
+        ...
+
+    def place_free_body(self, name: str, x: float, y: float, z: float) -> None:
+        """Put a free body at a jittered start pose (draws from the env's ``np_random``)."""
+        ...
+
+    def held_roots(self) -> set[int]:
+        """Root bodies of the objects the hands hold now."""
+        ...
 
 
 class SimTask:
@@ -48,7 +72,7 @@ class SimTask:
 
     def __init__(self, meta: TaskMeta) -> None:
         self.meta = meta
-        self.env: CsdwSimEnv | None = None
+        self.env: SimEnv | None = None
 
     @property
     def name(self) -> str:
@@ -82,7 +106,7 @@ class SimTask:
     def configure_scene(self, spec: mujoco.MjSpec, cfg: SimConfig) -> None:
         """Apply the config's knobs to the task's part of the loaded scene (default: none)."""
 
-    def bind(self, env: CsdwSimEnv) -> None:
+    def bind(self, env: SimEnv) -> None:
         """Look up the task's model ids once ``env.model`` exists."""
         self.env = env
 

@@ -27,7 +27,7 @@ latch detent: it resists with at most ``F`` past the detent point.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import mujoco
 import numpy as np
@@ -35,10 +35,7 @@ import numpy as np
 from csdw_core.sim.config import InsertionConfig, SimConfig
 from csdw_core.sim.env import rel_pose
 from csdw_core.sim.scene import SIDES, mjcf_float, mjcf_floats, set_position_gains
-from csdw_core.sim.tasks.base import SimTask
-
-if TYPE_CHECKING:
-    from csdw_core.sim.env import CsdwSimEnv
+from csdw_core.sim.tasks.base import SimEnv, SimTask
 
 
 def captured(tip_local: np.ndarray, axis_local: np.ndarray, ins: InsertionConfig) -> bool:
@@ -135,7 +132,7 @@ class InsertionTask(SimTask):
         """The engagement config of this task in ``cfg``."""
         return getattr(cfg, cls.config_field)
 
-    def bind(self, env: CsdwSimEnv) -> None:
+    def bind(self, env: SimEnv) -> None:
         super().bind(env)
         m = env.model
         jid = env.model_id(mujoco.mjtObj.mjOBJ_JOINT, f"{self.socket}_slide")

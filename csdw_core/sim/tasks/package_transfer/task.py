@@ -2,18 +2,15 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import mujoco
 import numpy as np
 
 from csdw_core.sim.config import COMMAND_HZ, SimConfig
 from csdw_core.sim.scene import mjcf_float, mjcf_floats
-from csdw_core.sim.tasks.base import SimTask
+from csdw_core.sim.tasks.base import SimEnv, SimTask
 from csdw_core.sim.tasks.package_transfer.stages import lifted, placed
-
-if TYPE_CHECKING:
-    from csdw_core.sim.env import CsdwSimEnv
 
 TRAY_POS = (0.2, 0.12, 0.0)
 """Tray centre on the table (m) (as in ``scene.xml``)."""
@@ -59,7 +56,7 @@ class Task(SimTask):
             hinge.stiffness[0] = mjcf_float(pk.bend_stiffness)
             hinge.damping[0] = mjcf_float(pk.bend_damping)
 
-    def bind(self, env: CsdwSimEnv) -> None:
+    def bind(self, env: SimEnv) -> None:
         super().bind(env)
         self.pkg_geoms = np.array([env.model_id(mujoco.mjtObj.mjOBJ_GEOM, n) for n in SEGMENTS])
         self.pkg_bodies = np.array([env.model_id(mujoco.mjtObj.mjOBJ_BODY, n) for n in SEGMENTS])
