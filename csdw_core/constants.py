@@ -1,5 +1,7 @@
 """Feature keys and names shared by every stage (LeRobot conventions)."""
 
+from csdw_core.sim_registry import BUILTIN_TASKS as _SIM_TASKS  # stdlib only: no mujoco
+
 OBS_STATE = "observation.state"
 """Measured joint positions (the robot's response)."""
 OBS_ENV_STATE = "observation.environment_state"
@@ -30,8 +32,6 @@ GT_PHASE = "gt_phase"
 PHASES = ("free", "grasping", "holding", "constrained_contact", "released")
 """Phase codes: ``gt_phase == i`` means ``PHASES[i]``."""
 PHASE_CONSTRAINED = PHASES.index("constrained_contact")
-
-from csdw_core.sim_registry import BUILTIN_TASKS as _SIM_TASKS  # noqa: E402  (no mujoco import)
 
 TASKS = tuple(t.name for t in _SIM_TASKS)
 """The benchmark's tasks, in Table 1 order (``csdw_core/sim/tasks/registry.toml``)."""

@@ -23,8 +23,8 @@ hand's and the finger opening has stopped on the object (within
 held object leaves the fingers at the object's width (a persistent unmet
 request, as on a real gripper).
 
-Insertion (cable insertion, connector mating): see
-:mod:`csdw_core.sim.tasks.insertion` (carriage, detent actuator, stage definitions).
+Insertion (the insertion tasks): see :mod:`csdw_core.sim.tasks.insertion`
+(carriage, detent actuator, stage definitions).
 
 Version history: v0 (this version).
 """
@@ -52,7 +52,7 @@ from csdw_core.sim.tasks.base import SimTask
 CHANNELS = tuple(f"{side}_{j}" for side in SIDES for j in (*ARM_JOINTS, "gripper"))
 """The 14 robot channels, in ``agent_pos`` / action order."""
 
-__all__ = ["CHANNELS", "SIDES", "TASK_TEXT", "CsdwSimEnv", "task_objects"]
+__all__ = ["CHANNELS", "SIDES", "TASK_TEXT", "CsdwSimEnv", "rel_pose", "task_objects"]
 
 
 def task_objects(task: str) -> tuple[str, ...]:

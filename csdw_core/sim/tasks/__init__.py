@@ -7,6 +7,23 @@ limit; read without MuJoCo by :mod:`csdw_core.sim_registry`), ``scene.xml``
 ``script.py`` (the scripted operator, a generator function ``script(op)``).
 Built-in tasks are listed in ``registry.toml``; :func:`register_task_folder`
 adds a folder from anywhere at run time (tests, experiments).
+
+Adding a task ``my_task``:
+
+1. ``tasks/my_task/task.toml``: ``gym_id = "csdw/MyTask-v0"``, ``stages``, ``text``,
+   ``time_limit_s``.
+2. ``tasks/my_task/scene.xml``: ``<mujoco model="csdw_my_task">`` with the task's
+   ``worldbody`` bodies (free bodies get a free joint of their name; each graspable
+   gets sites ``<name>_grasp_left`` / ``_right``), ``equality`` and ``actuator``
+   children. Hand welds are added for the graspables; collision bits as in arena.xml.
+3. ``tasks/my_task/task.py``: ``class Task(SimTask)`` with ``objects``,
+   ``grasp_widths``, ``configure_scene`` (config knobs on the MjSpec), ``reset``
+   (``env.place_free_body``), ``update_stages`` and, if it has an engagement,
+   ``on_sample`` / ``constrained`` (or subclass ``insertion.InsertionTask``).
+4. ``tasks/my_task/script.py``: ``def script(op)``, a generator of
+   :class:`csdw_core.sim.teleop.Operator` skills.
+5. ``tasks/my_task/__init__.py`` (a docstring) and one line in ``registry.toml``.
+   ``csdw_core.constants.TASKS`` / ``GYM_IDS`` / ``TASK_STAGES`` and the gym ids follow.
 """
 
 from __future__ import annotations
