@@ -175,10 +175,15 @@ class CsdwSimEnv(gym.Env):
     # ------------------------------------------------------------------ indexing
 
     def model_id(self, kind: mujoco.mjtObj, name: str) -> int:
-        """The id of the model element ``name`` of type ``kind`` (KeyError if absent)."""
+        """The id of the model element ``name`` of type ``kind`` (ConfigError if absent)."""
         i = mujoco.mj_name2id(self.model, kind, name)
         if i < 0:
-            raise KeyError(f"{name} not in the model")
+            raise ConfigError(
+                f"{kind.name.removeprefix('mjOBJ_').lower()} {name!r} is not in the model of "
+                f"{self.task}",
+                file=self.sim_task.scene_path,
+                field=name,
+            )
         return i
 
     def _index(self) -> None:

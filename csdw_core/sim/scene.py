@@ -158,7 +158,10 @@ def merged_xml(task: SimTask) -> str:
 
 def scene_spec(task: SimTask, cfg: SimConfig) -> mujoco.MjSpec:
     """The configured :class:`mujoco.MjSpec` of ``task`` under ``cfg``."""
-    spec = mujoco.MjSpec.from_string(merged_xml(task))
+    try:
+        spec = mujoco.MjSpec.from_string(merged_xml(task))
+    except ValueError as exc:
+        raise ConfigError(f"MuJoCo rejects the scene: {exc}", file=task.scene_path) from exc
     configure_robot(spec, cfg)
     task.configure_scene(spec, cfg)
     return spec
@@ -166,7 +169,11 @@ def scene_spec(task: SimTask, cfg: SimConfig) -> mujoco.MjSpec:
 
 def build_model(task: SimTask, cfg: SimConfig) -> mujoco.MjModel:
     """The compiled model of ``task`` under ``cfg``."""
-    return scene_spec(task, cfg).compile()
+    spec = scene_spec(task, cfg)
+    try:
+        return spec.compile()
+    except ValueError as exc:
+        raise ConfigError(f"MuJoCo cannot compile the scene: {exc}", file=task.scene_path) from exc
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -190,3 +190,24 @@ def test_scene_knobs_are_applied_to_the_loaded_mjcf():
     default = scene.build_model(get_task("cable_insertion").make(), SimConfig())
     assert _mjb(cable) != _mjb(default)
     assert default.body_gravcomp.any()
+
+
+@pytest.mark.parametrize(
+    ("edit", "field"),
+    [
+        (("box", "nope"), None),  # invalid MJCF: MuJoCo's parser rejects it
+        (('name="cube_grasp_left"', 'name="cube_grip_left"'), "cube_grasp_left"),  # lost site
+    ],
+)
+def test_broken_scene_names_the_file(tmp_path, edit, field):
+    folder = tmp_path / "toy_lift"
+    shutil.copytree(TOY, folder)
+    scene_xml = folder / "scene.xml"
+    scene_xml.write_text(scene_xml.read_text().replace(*edit))
+    sim.register_task_folder(folder)
+    try:
+        with pytest.raises(ConfigError) as info:
+            sim.make_env("toy_lift")
+        assert info.value.file == str(scene_xml) and info.value.field == field
+    finally:
+        unregister_task("toy_lift")

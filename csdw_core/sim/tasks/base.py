@@ -37,7 +37,7 @@ class SimEnv(Protocol):
     """``(6,)`` dof addresses of each arm's joints."""
 
     def model_id(self, kind: mujoco.mjtObj, name: str) -> int:
-        """The id of a named model element (KeyError if absent)."""
+        """The id of a named model element (ConfigError naming the scene if absent)."""
         ...
 
     def place_free_body(self, name: str, x: float, y: float, z: float) -> None:
