@@ -4,7 +4,7 @@
 in Table 1 order); each folder's ``task.toml`` holds the task's metadata. This
 module reads them with the standard library only (no MuJoCo, no Gymnasium), so
 :mod:`csdw_core.constants` derives ``TASKS``, ``GYM_IDS`` and ``TASK_STAGES``
-from it cheaply; :mod:`csdw_core.sim.tasks` adds the physics of each folder
+from it cheaply; :mod:`csdw_core.sim.registry` adds the physics of each folder
 (``task.py``, ``scene.xml``, ``script.py``).
 
 ``task.toml`` fields::
@@ -153,7 +153,7 @@ def registered() -> dict[str, TaskMeta]:
 
 
 def register_meta(meta: TaskMeta) -> None:
-    """Add a task's metadata (``csdw_core.sim.tasks.register_task_folder`` does it)."""
+    """Add a task's metadata (``csdw_core.sim.registry.register_task_folder`` does it)."""
     if meta.name in _REGISTERED:
         raise ConfigError(f"task {meta.name!r} is already registered", file=meta.folder)
     if any(m.gym_id == meta.gym_id for m in _REGISTERED.values()):

@@ -20,8 +20,8 @@ from __future__ import annotations
 from csdw_core.errors import ConfigError
 from csdw_core.sim.config import SimConfig
 from csdw_core.sim.env import CHANNELS, TASK_TEXT, CsdwSimEnv
+from csdw_core.sim.registry import register_gym, register_task_folder, registered, task_meta
 from csdw_core.sim.replay import replay, response_lags, state_as_action
-from csdw_core.sim.tasks import register_gym, register_task_folder, registered, task_meta
 from csdw_core.sim_registry import BUILTIN_TASKS
 
 for _meta in BUILTIN_TASKS:

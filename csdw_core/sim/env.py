@@ -4,8 +4,8 @@ The core owns the robot (``arena.xml``), impedance control, command latency,
 grasp welds, stepping, rendering and the obs/info layout; it knows no task by
 name. Everything task-specific (scene, objects, start poses, engagement
 mechanics, stages, the task's part of the phase) is a
-:class:`~csdw_core.sim.tasks.base.SimTask` from ``csdw_core/sim/tasks/<task>/``,
-looked up in the registry (:mod:`csdw_core.sim.tasks`).
+:class:`~csdw_core.sim.task_base.SimTask` from ``csdw_core/sim/tasks/<task>/``,
+looked up in the registry (:mod:`csdw_core.sim.registry`).
 
 Timeline of one ``env.step`` (one command period, 1/30 s, ``n = physics_hz/30``
 physics steps)::
@@ -45,9 +45,9 @@ from csdw_core.errors import ConfigError
 from csdw_core.sim import scene
 from csdw_core.sim.config import ARM_JOINTS, COMMAND_HZ, STATE_HZ, SimConfig
 from csdw_core.sim.phase import phase_code
+from csdw_core.sim.registry import TASK_TEXT, get_task, task_meta
 from csdw_core.sim.scene import SIDES
-from csdw_core.sim.tasks import TASK_TEXT, get_task, task_meta
-from csdw_core.sim.tasks.base import SimTask
+from csdw_core.sim.task_base import SimTask
 
 CHANNELS = tuple(f"{side}_{j}" for side in SIDES for j in (*ARM_JOINTS, "gripper"))
 """The 14 robot channels, in ``agent_pos`` / action order."""
@@ -88,10 +88,10 @@ class CsdwSimEnv(gym.Env):
     The task's own state and probes (``engaged``, ``latched``, ``ins_cfg``,
     ``tip_in_mouth()``, ``depth()``, ``axial_stiffness()``,
     ``package_bottom()``, ...) are read through the env from its
-    :class:`~csdw_core.sim.tasks.base.SimTask` (``env.sim_task``).
+    :class:`~csdw_core.sim.task_base.SimTask` (``env.sim_task``).
 
     Args:
-        task: a registered short task name (``csdw_core.sim.tasks.registered()``).
+        task: a registered short task name (``csdw_core.sim.registry.registered()``).
         config: a :class:`SimConfig` (or a dict of its fields); default config if None.
         obs_type: ``"state"`` or ``"pixels_agent_pos"`` (adds the top camera).
         render_mode: None or ``"rgb_array"``.

@@ -2,7 +2,7 @@
 
 The env core (:meth:`csdw_core.sim.env.CsdwSimEnv._phase`) measures pad
 contacts, held objects, pressing forces and the task's engagement
-(:meth:`csdw_core.sim.tasks.base.SimTask.constrained`); :func:`phase_code`
+(:meth:`csdw_core.sim.task_base.SimTask.constrained`); :func:`phase_code`
 turns them into a phase code (tested in ``tests/sim/test_stages.py``).
 """
 

@@ -39,7 +39,7 @@ from csdw_core.io.atomic import atomic_path, write_text_atomic
 from csdw_core.progress import progress_bar
 from csdw_core.sim.config import COMMAND_HZ, SimConfig
 from csdw_core.sim.env import CHANNELS, SIDES, task_objects
-from csdw_core.sim.tasks import task_meta
+from csdw_core.sim.registry import task_meta
 from csdw_core.sim.teleop import Demo, run_demo
 
 _TIME = "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"

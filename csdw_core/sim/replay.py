@@ -93,12 +93,12 @@ def replay(
     Stops early when the final stage is reached; after the actions run out the
     last one is held for ``hold_s`` seconds (within the time limit).
     """
-    from csdw_core.sim import make_env
+    from csdw_core.sim.env import CsdwSimEnv
 
     actions = np.asarray(actions, dtype=float)
     if actions.ndim != 2 or actions.shape[1] != 14:
         raise ValueError(f"actions must be (T, 14), got {actions.shape}")
-    env = make_env(task, config)
+    env = CsdwSimEnv(task=task, config=config)
     try:
         _, info = env.reset(seed=seed)
         tail = [actions[-1]] * round(hold_s * COMMAND_HZ)

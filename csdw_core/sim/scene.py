@@ -39,7 +39,7 @@ from csdw_core.errors import ConfigError
 from csdw_core.sim.config import ARM_JOINTS, SimConfig
 
 if TYPE_CHECKING:
-    from csdw_core.sim.tasks.base import SimTask
+    from csdw_core.sim.task_base import SimTask
 
 ARENA_XML = Path(__file__).with_name("arena.xml")
 """The shared arena: table, light, top camera, both arms and their actuators."""
@@ -179,7 +179,7 @@ def build_model(task: SimTask, cfg: SimConfig) -> mujoco.MjModel:
 if __name__ == "__main__":  # pragma: no cover
     import sys
 
-    from csdw_core.sim.tasks import get_task
+    from csdw_core.sim.registry import get_task
 
     if len(sys.argv) != 2:
         sys.exit("usage: python -m csdw_core.sim.scene TASK")

@@ -32,7 +32,7 @@ import numpy as np
 from csdw_core.sim import scene
 from csdw_core.sim.config import COMMAND_HZ, SimConfig
 from csdw_core.sim.env import SIDES, CsdwSimEnv
-from csdw_core.sim.tasks import SCRIPTS
+from csdw_core.sim.registry import SCRIPTS
 
 Script = Generator[None, None, None]
 DT = 1.0 / COMMAND_HZ

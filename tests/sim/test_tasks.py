@@ -20,7 +20,7 @@ from csdw_core.errors import ConfigError
 from csdw_core.io.configs import load_model
 from csdw_core.sim import recorder, scene
 from csdw_core.sim.config import SimConfig
-from csdw_core.sim.tasks import get_task, registered, unregister_task
+from csdw_core.sim.registry import get_task, registered, unregister_task
 from csdw_core.sim.teleop import run_demo
 
 TOY = Path(__file__).parent / "toy_tasks" / "toy_lift"

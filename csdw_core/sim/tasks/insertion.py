@@ -35,7 +35,7 @@ import numpy as np
 from csdw_core.sim.config import InsertionConfig, SimConfig
 from csdw_core.sim.env import rel_pose
 from csdw_core.sim.scene import SIDES, mjcf_float, mjcf_floats, set_position_gains
-from csdw_core.sim.tasks.base import SimEnv, SimTask
+from csdw_core.sim.task_base import SimEnv, SimTask
 
 
 def captured(tip_local: np.ndarray, axis_local: np.ndarray, ins: InsertionConfig) -> bool:

@@ -9,7 +9,7 @@ import numpy as np
 
 from csdw_core.sim.config import COMMAND_HZ, SimConfig
 from csdw_core.sim.scene import mjcf_float, mjcf_floats
-from csdw_core.sim.tasks.base import SimEnv, SimTask
+from csdw_core.sim.task_base import SimEnv, SimTask
 from csdw_core.sim.tasks.package_transfer.stages import lifted, placed
 
 TRAY_POS = (0.2, 0.12, 0.0)

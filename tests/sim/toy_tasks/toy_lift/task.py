@@ -7,7 +7,7 @@ from typing import ClassVar
 import mujoco
 
 from csdw_core.sim.config import SimConfig
-from csdw_core.sim.tasks.base import SimTask
+from csdw_core.sim.task_base import SimTask
 
 CUBE_HALF = 0.015
 
