@@ -39,10 +39,10 @@ from typing import TYPE_CHECKING
 
 from csdw_core import sim_registry
 from csdw_core.errors import ConfigError
+from csdw_core.sim_registry import BUILTIN_TASKS, TASKS_DIR, TaskMeta, read_task_meta
 
 TASKS_PACKAGE = "csdw_core.sim.tasks"
 """The package of the built-in task folders."""
-from csdw_core.sim_registry import BUILTIN_TASKS, TASKS_DIR, TaskMeta, read_task_meta
 
 if TYPE_CHECKING:
     from csdw_core.sim.task_base import SimTask

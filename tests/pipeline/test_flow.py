@@ -180,7 +180,7 @@ def test_flow_logs_parent_and_child_runs(harness, mlflow_uri, tmp_path):
         )
         assert str(table.flow_run_id) == top
         assert "MLflow pipeline run" in table.data
-        names = {r.name for r in pc.read_task_runs(limit=500)}
+        names = {r.name for r in pc.read_task_runs(limit=200)}
     assert "train cable_insertion csdw seed 0" in names
     assert any(n.startswith("evaluate package_transfer ") for n in names)
     # one summary run per setting: its whole Table 1 row as metrics
