@@ -54,7 +54,8 @@ def test_drive_tiny_without_prefect_or_mlflow(tmp_path):
     assert out["imported"] == [], f"the direct run imported {out['imported']}"
     first, again = out["first"]["report"], out["again"]["report"]
     assert not any(out["first"]["cached"]), "a fresh work dir reused a stage"
-    assert all(out["again"]["cached"]) and len(out["again"]["cached"]) > 20
+    # 6 data stages + 4 policies x (train, one evaluation chunk, summary)
+    assert all(out["again"]["cached"]) and len(out["again"]["cached"]) == 6 + 4 * 3
     # every (task, setting) evaluated, on the same trial seed for every setting
     trials = __import__("pandas").read_parquet(tmp_path / "report" / "trials.parquet")
     assert sorted(set(zip(trials.task, trials.setting, strict=True))) == sorted(

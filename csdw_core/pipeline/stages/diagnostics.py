@@ -18,7 +18,14 @@ from csdw_core.constants import GT_PHASE, PHASE_CONSTRAINED
 from csdw_core.pipeline.stages.base import StageParams, StageResult
 
 NAME = "diagnostics"
-CODE = ("plots.py", "report.py", "figures.py", "io", "pipeline/stages/diagnostics.py")
+CODE = (
+    "plots.py",
+    "report.py",
+    "phases.py",
+    "figures.py",
+    "io",
+    "pipeline/stages/diagnostics.py",
+)
 RESUMABLE = False
 
 
@@ -53,17 +60,18 @@ class Result(StageResult):
     """Weight timeline of one episode (paper Fig. 3/4) and the Hybrid timeline (Fig. 7)."""
     localisation: Localisation | None = None
     """Ground-truth localisation of the weight (simulated data only)."""
+    phases: list[dict[str, float | int | str]] | None = None
+    """Per ground-truth phase: frame share, extra-weight share, AUROC, per-term shares
+    (:func:`csdw_core.phases.phase_breakdown`; simulated data only)."""
 
 
 def label(params: Params) -> str:
     return params.weights.parent.name
 
 
-def localisation(dataset: Path, weights: Path) -> Localisation | None:
-    """AUROC of ``w_t`` for constrained-contact frames and the extra-weight share there."""
+def _phases(dataset: Path, index: np.ndarray) -> np.ndarray | None:
+    """Ground-truth phase code of each frame ``index`` (None without ground truth)."""
     from csdw_core.io.lerobot_io import iter_episode_frames, read_info
-    from csdw_core.io.weights_io import read_weights
-    from csdw_core.report import weight_localisation
 
     if GT_PHASE not in read_info(dataset).features:
         return None
@@ -73,10 +81,8 @@ def localisation(dataset: Path, weights: Path) -> Localisation | None:
             for _, f in iter_episode_frames(dataset, [GT_PHASE])
         ]
     )
-    frame, _ = read_weights(weights)
     by_index = pd.Series(phase[:, 0], index=phase[:, 1].astype(np.int64))
-    contact = by_index.reindex(frame["index"].to_numpy()).to_numpy() == PHASE_CONSTRAINED
-    return Localisation(**weight_localisation(frame["weight"].to_numpy(), contact))
+    return by_index.reindex(index).to_numpy()
 
 
 def run(params: Params, out: Path) -> Result:
@@ -97,6 +103,24 @@ def run(params: Params, out: Path) -> Result:
     hybrid = out / "hybrid_timeline.png"
     first = sorted(int(e) for e in frame["episode_index"].unique())[:8]
     plot_hybrid_timeline(frame, hybrid, episodes=first)
-    return Result(
-        figures=[timeline, hybrid], localisation=localisation(params.dataset, params.weights)
-    )
+    figures = [timeline, hybrid]
+    phase = _phases(params.dataset, frame["index"].to_numpy())
+    loc = breakdown = None
+    if phase is not None:
+        from csdw_core.phases import coefficients_of, phase_breakdown, plot_phase_breakdown
+        from csdw_core.report import weight_localisation
+
+        weight = frame["weight"].to_numpy()
+        loc = Localisation(**weight_localisation(weight, phase == PHASE_CONSTRAINED))
+        table = phase_breakdown(
+            weight,
+            phase,
+            {k: frame[k].to_numpy() for k in ("C_r", "C_l", "C_e")},
+            coefficients_of(params.scoring),
+        )
+        table.to_csv(out / "phase_breakdown.csv", index=False)
+        data = params.dataset
+        name = data.parent.parent.name if data.name == "dataset" else data.name
+        figures.append(plot_phase_breakdown({name: table}, out / "phase_breakdown.png"))
+        breakdown = table.to_dict("records")
+    return Result(figures=figures, localisation=loc, phases=breakdown)
