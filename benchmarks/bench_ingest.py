@@ -12,12 +12,17 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import tempfile
 import time
 import tracemalloc
 from pathlib import Path
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+_TESTS_INGEST = Path(__file__).resolve().parents[1] / "tests" / "ingest"
+if str(_TESTS_INGEST) not in sys.path:
+    sys.path.insert(0, str(_TESTS_INGEST))
 
 
 def _bare_decode(files: list[Path]) -> tuple[float, int]:
@@ -36,7 +41,7 @@ def _bare_decode(files: list[Path]) -> tuple[float, int]:
 
 def main(quick: bool = False) -> dict:
     from csdw_core.ingest import TopicMap, ingest_mcap
-    from csdw_core.ingest.synth import teleop_streams, teleop_topic_map, write_synthetic_mcap
+    from synth import teleop_streams, teleop_topic_map, write_synthetic_mcap
 
     n_files = 3 if quick else 8
     seconds = 10.0 if quick else 30.0

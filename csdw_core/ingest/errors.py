@@ -14,6 +14,7 @@ NON_FINITE = "non_finite"
 EMPTY_EPISODE = "empty_episode"
 DUPLICATE_TIMESTAMP = "duplicate_timestamp"
 BACKWARDS_TIMESTAMP = "backwards_timestamp"
+BAD_STAMP = "bad_stamp"
 CLOCK_JUMP = "clock_jump"
 UNSUPPORTED_ENCODING = "unsupported_encoding"
 BAD_FIELD = "bad_field"
@@ -30,6 +31,7 @@ KINDS = (
     EMPTY_EPISODE,
     DUPLICATE_TIMESTAMP,
     BACKWARDS_TIMESTAMP,
+    BAD_STAMP,
     CLOCK_JUMP,
     UNSUPPORTED_ENCODING,
     BAD_FIELD,

@@ -37,7 +37,7 @@ from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from csdw_core.ingest import errors as E
-from csdw_core.ingest.align import POSE_NAMES, ImageSeries, McapRecording, TopicSeries
+from csdw_core.ingest.align import NS, POSE_NAMES, ImageSeries, McapRecording, TopicSeries
 from csdw_core.ingest.errors import McapIngestError
 from csdw_core.ingest.topic_map import TopicMap
 
@@ -94,10 +94,26 @@ def _decoder_for(channel: Channel, schema: Schema | None) -> Callable[[bytes], A
     return None
 
 
-def get_field(msg: Any, parts: tuple[str, ...]) -> Any:
-    """Follow a dotted path (split into ``parts``) into a decoded message (object or dict)."""
+def split_path(path: str) -> tuple[str | int, ...]:
+    """``"points[0].positions"`` -> ``("points", 0, "positions")``."""
+    parts: list[str | int] = []
+    for seg in path.split("."):
+        name, _, rest = seg.partition("[")
+        parts.append(name)
+        while rest:
+            idx, _, rest = rest.partition("]")
+            parts.append(int(idx))
+            rest = rest[1:] if rest.startswith("[") else rest
+    return tuple(parts)
+
+
+def get_field(msg: Any, parts: tuple[str | int, ...]) -> Any:
+    """Follow a dotted path (split into ``parts``, ints index sequences) into a decoded message."""
     for p in parts:
-        msg = msg[p] if isinstance(msg, dict) else getattr(msg, p)
+        if isinstance(p, int):
+            msg = msg[p]
+        else:
+            msg = msg[p] if isinstance(msg, dict) else getattr(msg, p)
     return msg
 
 
@@ -151,17 +167,45 @@ def _to_vector(value: Any) -> np.ndarray:
     raise TypeError(f"cannot read numbers from a {type(value).__name__}")
 
 
+STAMP_MIN_NS = 946_684_800 * NS
+"""2000-01-01T00:00:00Z: an earlier header stamp is a clock that was never set."""
+STAMP_MAX_NS = 4_102_444_800 * NS
+"""2100-01-01T00:00:00Z: a later header stamp is a unit error (e.g. microseconds read as ns)."""
+_STAMP_PAIRS = (("sec", "nanosec"), ("sec", "nsec"), ("seconds", "nanos"))
+
+
 def _stamp_ns(stamp: Any) -> int:
-    """Nanoseconds of a ROS ``Time`` (sec, nanosec), protobuf ``Timestamp`` (seconds, nanos) or a number."""
+    """Nanoseconds of a stamp.
+
+    Accepted: ROS 2 ``builtin_interfaces/Time`` ``{sec, nanosec}``, Foxglove
+    ``{sec, nsec}``, protobuf ``Timestamp`` ``{seconds, nanos}``, float seconds,
+    integer nanoseconds.
+    """
+    if isinstance(stamp, bool):
+        raise TypeError("a bool is not a time")
     if isinstance(stamp, (int, np.integer)):
         return int(stamp)
-    if isinstance(stamp, float):
-        return round(stamp * 1e9)
-    if _has(stamp, "sec"):
-        return int(_g(stamp, "sec")) * 1_000_000_000 + int(_g(stamp, "nanosec"))
-    if _has(stamp, "seconds"):
-        return int(_g(stamp, "seconds")) * 1_000_000_000 + int(_g(stamp, "nanos"))
-    raise TypeError(f"cannot read a time from a {type(stamp).__name__}")
+    if isinstance(stamp, (float, np.floating)):
+        if not np.isfinite(stamp):
+            raise ValueError(f"stamp {stamp} is not finite")
+        return round(float(stamp) * 1e9)
+    for sec, frac in _STAMP_PAIRS:
+        if _has(stamp, sec) and _has(stamp, frac):
+            ns = _g(stamp, frac)
+            if not 0 <= int(ns) < NS:
+                raise ValueError(f"{frac}={ns} is outside [0, 1e9)")
+            return int(_g(stamp, sec)) * NS + int(ns)
+    raise TypeError(
+        f"cannot read a time from a {type(stamp).__name__} (expected {{sec, nanosec}}, "
+        "{sec, nsec}, {seconds, nanos}, float seconds or integer nanoseconds)"
+    )
+
+
+def is_stamp(obj: Any) -> bool:
+    """Whether ``obj`` is a structured stamp :func:`_stamp_ns` reads."""
+    if isinstance(obj, (int, float, str, bytes, list, tuple)):
+        return False
+    return any(_has(obj, a) and _has(obj, b) for a, b in _STAMP_PAIRS)
 
 
 class _Grow:
@@ -181,30 +225,44 @@ class _Grow:
         return self.data[: self.n].copy()
 
 
-class _Topic:
-    """Per-topic collection state: decoding, field extraction, name matching, buffers."""
+_NAME_FIELDS = ("name", "names", "joint_names")
+"""Sibling fields that carry the joint names of a value array (JointState ``name``,
+JointTrajectory ``joint_names``), used when the map gives no ``names_field``."""
 
-    def __init__(self, reader: _Reader, topic: str, role: str, spec: Any) -> None:
+
+class _Topic:
+    """Per-map-entry collection state: field extraction, name matching, buffers.
+
+    Several entries may read the same topic (command and state in one message);
+    each gets its own ``_Topic`` and the message is decoded once for all of them.
+    """
+
+    def __init__(self, reader: _Reader, topic: str, role: str, spec: Any, where: str) -> None:
         self.r = reader
         self.topic = topic
         self.role = role  # command | state | environment_state | extra | image | marker
         self.spec = spec
+        self.where = where  # the map entry, e.g. "command[0]" or "extras.gt_phase"
         self.decoder: Callable[[bytes], Any] | None = None
         self.unsupported: str | None = None
+        self.schema_name = ""
         self.channel_seen = False
+        self.count = 0
         self.times = _Grow(1, np.int64)
         self.values: _Grow | None = None
         self.names: list[str] | None = None
         self.image_shape: tuple[int, int, int] | None = None
         fld = getattr(spec, "field", None) if spec is not None else None
-        self.field_parts = tuple(fld.split(".")) if fld else ()
+        self.field_parts = split_path(fld) if fld else ()
         nf = getattr(spec, "names_field", None) if spec is not None else None
-        self.names_parts = tuple(nf.split(".")) if nf else None
+        self.names_parts = split_path(nf) if nf else None
+        self._auto_names = self.names_parts is None and role in ("command", "state")
         self.joints: list[str] | None = getattr(spec, "joints", None) if spec is not None else None
-        self._last_msg_names: list[str] | None = None
+        self._first_names: list[str] | None = None
+        self._last_msg_names: Any = None
         self._last_index: np.ndarray | None = None
         stamp = getattr(spec, "stamp_field", None) if spec is not None else None
-        self.stamp_parts = tuple(stamp.split(".")) if stamp else None
+        self.stamp_parts = split_path(stamp) if stamp else None
 
     # -- errors -------------------------------------------------------------
     def fail(self, msg: str, kind: str, t: int | None) -> McapIngestError:
@@ -217,24 +275,71 @@ class _Topic:
             t0_ns=self.r.t0,
         )
 
+    def _check_fields(self, decoded: Any, t: int) -> None:
+        """On the first message: every path the map entry names must exist in the message."""
+        named = [("field", self.field_parts), ("names_field", self.names_parts)]
+        named.append(("stamp_field", self.stamp_parts))
+        for what, parts in named:
+            if not parts:
+                continue
+            try:
+                get_field(decoded, parts)
+            except (AttributeError, KeyError, IndexError, TypeError):
+                from csdw_core.ingest.fields import describe_fields
+
+                path = ".".join(str(x) for x in parts)
+                raise self.fail(
+                    f"map entry {self.where}: {what} {path!r} is not in the messages "
+                    f"({self.schema_name or 'schemaless'}); the messages have: "
+                    f"{describe_fields(decoded) or 'no numeric fields'}",
+                    E.BAD_FIELD,
+                    t,
+                ) from None
+        if self._auto_names:
+            self.names_parts = self._find_names(decoded)
+
+    def _find_names(self, decoded: Any) -> tuple[str | int, ...] | None:
+        parent = self.field_parts[:-1]
+        for base in dict.fromkeys([parent, ()]):
+            for name in _NAME_FIELDS:
+                try:
+                    v = get_field(decoded, (*base, name))
+                except (AttributeError, KeyError, IndexError, TypeError):
+                    continue
+                if isinstance(v, (list, tuple)) and all(isinstance(x, str) for x in v):
+                    return (*base, name)
+        return None
+
     # -- time ---------------------------------------------------------------
     def time_of(self, message: Message, decoded: Any) -> int:
         if self.r.time_source == "log_time":
             return message.log_time
         try:
             if self.stamp_parts is not None:
-                return _stamp_ns(get_field(decoded, self.stamp_parts))
-            if _has(decoded, "header"):
-                return _stamp_ns(_g(_g(decoded, "header"), "stamp"))
-            if _has(decoded, "timestamp"):
-                return _stamp_ns(_g(decoded, "timestamp"))
-            return message.log_time  # messages without a stamp (std_msgs/Int32) keep log time
+                t = _stamp_ns(get_field(decoded, self.stamp_parts))
+            elif _has(decoded, "header"):
+                t = _stamp_ns(_g(_g(decoded, "header"), "stamp"))
+            elif _has(decoded, "timestamp"):
+                t = _stamp_ns(_g(decoded, "timestamp"))
+            else:
+                return message.log_time  # messages without a stamp (std_msgs/Int32) keep log time
         except (AttributeError, KeyError, TypeError, ValueError) as exc:
             raise self.fail(
-                f"no header stamp ({exc}); set stamp_field or use time_source: log_time",
+                f"message {self.count}: no usable header stamp ({exc}); set stamp_field or "
+                "use time_source: log_time",
                 E.BAD_FIELD,
                 message.log_time,
             ) from None
+        if not STAMP_MIN_NS <= t < STAMP_MAX_NS:
+            what = "zero" if t == 0 else ("before 2000" if t < STAMP_MIN_NS else "after 2100")
+            raise self.fail(
+                f"message {self.count}: header stamp {t} ns is {what} (an unset clock or a unit "
+                "error; stamps are read as {sec, nanosec}, {sec, nsec}, float seconds or "
+                "integer nanoseconds)",
+                E.BAD_STAMP,
+                message.log_time,
+            )
+        return t
 
     # -- values -------------------------------------------------------------
     def _select(self, vec: np.ndarray, decoded: Any, t: int) -> np.ndarray:
@@ -243,37 +348,59 @@ class _Topic:
         if self.names_parts is not None:
             try:
                 msg_names = get_field(decoded, self.names_parts)
-            except (AttributeError, KeyError):
+            except (AttributeError, KeyError, IndexError, TypeError):
                 raise self.fail(
-                    f"message has no names field {'.'.join(self.names_parts)!r}", E.BAD_FIELD, t
+                    f"message {self.count} has no names field "
+                    f"{'.'.join(str(x) for x in self.names_parts)!r}",
+                    E.BAD_FIELD,
+                    t,
                 ) from None
             if msg_names is not None and len(msg_names) == 0:
                 msg_names = None
         if msg_names is not None:
+            if self._last_msg_names is not None and msg_names == self._last_msg_names:
+                return vec[self._last_index]
             if len(msg_names) != vec.shape[0]:
                 raise self.fail(
-                    f"message carries {len(msg_names)} names but {vec.shape[0]} values",
+                    f"message {self.count} carries {len(msg_names)} names but "
+                    f"{vec.shape[0]} values",
                     E.SHAPE_MISMATCH,
                     t,
                 )
-            if self._last_msg_names is not None and msg_names == self._last_msg_names:
-                return vec[self._last_index]
             msg_names = [str(n) for n in msg_names]
+            dupes = sorted({n for n in msg_names if msg_names.count(n) > 1})
+            if dupes:
+                raise self.fail(
+                    f"message {self.count} repeats joint names {dupes}", E.JOINT_NAMES, t
+                )
+            if self._first_names is not None and msg_names != self._first_names:
+                raise self.fail(
+                    f"the joint name order changes at message {self.count}: {msg_names} after "
+                    f"{self._first_names} (a publisher that reorders its joints cannot be "
+                    "aligned reliably)",
+                    E.JOINT_NAMES,
+                    t,
+                )
             wanted = self.joints if self.joints is not None else (self.names or msg_names)
             lookup = {n: i for i, n in enumerate(msg_names)}
             missing = [j for j in wanted if j not in lookup]
             if missing:
                 raise self.fail(
-                    f"joint names do not match the topic map: {missing} not among the "
-                    f"message's names {msg_names}",
+                    f"joint names do not match the topic map entry {self.where}: {missing} not "
+                    f"among the message's names {msg_names}",
                     E.JOINT_NAMES,
                     t,
                 )
             if self.names is None:
                 self.names = list(wanted)
+            self._first_names = msg_names
             self._last_msg_names = list(msg_names)
             self._last_index = np.array([lookup[j] for j in wanted], dtype=np.intp)
             return vec[self._last_index]
+        if self._first_names is not None:
+            raise self.fail(
+                f"message {self.count} carries no names, earlier ones did", E.JOINT_NAMES, t
+            )
         # by index
         if self.joints is not None and vec.shape[0] != len(self.joints):
             raise self.fail(
@@ -294,37 +421,50 @@ class _Topic:
             return [f"{self.topic}/{i}.{c}" for i in range(d // 7) for c in POSE_NAMES]
         return [f"{self.topic}/{i}" for i in range(d)]
 
-    def add(self, message: Message) -> None:
-        t_log = message.log_time
+    def decode(self, message: Message) -> Any:
         if self.unsupported is not None:
-            raise self.fail(self.unsupported, E.UNSUPPORTED_ENCODING, t_log)
+            raise self.fail(self.unsupported, E.UNSUPPORTED_ENCODING, message.log_time)
         assert self.decoder is not None
         try:
-            decoded = self.decoder(message.data)
+            return self.decoder(message.data)
         except Exception as exc:  # decoders raise many types on corrupt payloads
-            raise self.fail(f"message cannot be decoded ({exc})", E.CORRUPT_CHUNK, t_log) from None
+            raise self.fail(
+                f"message {self.count} cannot be decoded ({exc})", E.CORRUPT_CHUNK, message.log_time
+            ) from None
+
+    def add(self, message: Message, decoded: Any) -> None:
+        if self.count == 0:
+            self._check_fields(decoded, message.log_time)
         t = self.time_of(message, decoded)
         if self.r.t0 is None:
             self.r.t0 = t
         if self.role == "marker":
             self.times.append(t)
+            self.count += 1
             return
         if self.role == "image":
             if self.image_shape is None:
                 self.image_shape = decode_image(decoded, self, t).shape  # type: ignore[assignment]
             self.times.append(t)
+            self.count += 1
             return
         try:
             raw = get_field(decoded, self.field_parts)
-        except (AttributeError, KeyError):
+        except (AttributeError, KeyError, IndexError, TypeError):
             raise self.fail(
-                f"message has no field {'.'.join(self.field_parts)!r}", E.BAD_FIELD, t
+                f"message {self.count} has no field "
+                f"{'.'.join(str(x) for x in self.field_parts)!r}",
+                E.BAD_FIELD,
+                t,
             ) from None
         try:
             vec = _to_vector(raw)
         except (TypeError, ValueError) as exc:
             raise self.fail(
-                f"field {'.'.join(self.field_parts)!r} is not numeric ({exc})", E.BAD_FIELD, t
+                f"map entry {self.where}: field {'.'.join(str(x) for x in self.field_parts)!r} "
+                f"is not numeric ({exc})",
+                E.BAD_FIELD,
+                t,
             ) from None
         if self.role in ("command", "state"):
             vec = self._select(vec, decoded, t)
@@ -334,12 +474,14 @@ class _Topic:
             self.values = _Grow(vec.shape[0])
         elif vec.shape[0] != self.values.data.shape[1]:
             raise self.fail(
-                f"message has {vec.shape[0]} values, earlier ones had {self.values.data.shape[1]}",
+                f"message {self.count} has {vec.shape[0]} values, earlier ones had "
+                f"{self.values.data.shape[1]}",
                 E.SHAPE_MISMATCH,
                 t,
             )
         self.values.append(vec)
         self.times.append(t)
+        self.count += 1
 
     def series(self) -> TopicSeries:
         times = self.times.array()[:, 0]
@@ -353,7 +495,9 @@ class _Topic:
                 if self.names
                 else []
             )
-            raise self.fail(f"non-finite value (NaN/inf) in {cols}", E.NON_FINITE, int(times[i]))
+            raise self.fail(
+                f"non-finite value (NaN/inf) in {cols} at message {i}", E.NON_FINITE, int(times[i])
+            )
         return TopicSeries(self.topic, times, values, list(self.names or []))
 
 
@@ -391,7 +535,7 @@ def decode_image(decoded: Any, topic: _Topic | None = None, t: int | None = None
 
 
 class _Reader:
-    """One pass over one file."""
+    """One pass over one file: one handler per map entry, handlers grouped by topic."""
 
     def __init__(self, path: Path, topic_map: TopicMap) -> None:
         self.path = path
@@ -399,17 +543,52 @@ class _Reader:
         self.time_source = topic_map.time_source
         self.t0: int | None = None
         self.last_log_time: int | None = None
-        self.by_topic: dict[str, _Topic] = {}
+        self.by_topic: dict[str, list[_Topic]] = {}
+        self.groups: dict[str, list[_Topic]] = {}
         for group in ("command", "state", "environment_state"):
-            for spec in getattr(topic_map, group):
-                self.by_topic[spec.topic] = _Topic(self, spec.topic, group, spec)
-        for spec in topic_map.extras.values():
-            self.by_topic.setdefault(spec.topic, _Topic(self, spec.topic, "extra", spec))
-        for spec in topic_map.images.values():
-            self.by_topic.setdefault(spec.topic, _Topic(self, spec.topic, "image", spec))
+            self.groups[group] = [
+                self._add(spec.topic, group, spec, f"{group}[{i}]")
+                for i, spec in enumerate(getattr(topic_map, group))
+            ]
+        self.extras = {
+            n: self._add(spec.topic, "extra", spec, f"extras.{n}")
+            for n, spec in topic_map.extras.items()
+        }
+        self.images = {
+            n: self._add(spec.topic, "image", spec, f"images.{n}")
+            for n, spec in topic_map.images.items()
+        }
+        self.marker: _Topic | None = None
         if topic_map.split is not None and topic_map.split.by_topic is not None:
-            t = topic_map.split.by_topic
-            self.by_topic.setdefault(t, _Topic(self, t, "marker", None))
+            self.marker = self._add(topic_map.split.by_topic, "marker", None, "split.by_topic")
+
+    def _add(self, topic: str, role: str, spec: Any, where: str) -> _Topic:
+        handler = _Topic(self, topic, role, spec, where)
+        self.by_topic.setdefault(topic, []).append(handler)
+        return handler
+
+
+def _open_channel(record: Channel, schema: Schema | None, handlers: list[_Topic]) -> None:
+    """Give every handler of the channel's topic its decoder (or the reason there is none)."""
+    decoder: Callable[[bytes], Any] | None = None
+    unsupported: str | None = None
+    try:
+        decoder = _decoder_for(record, schema)
+    except McapError as exc:
+        unsupported = f"schema {record.schema_id} cannot be used ({exc})"
+    else:
+        if decoder is None:
+            senc = schema.encoding if schema is not None else "none"
+            unsupported = (
+                f"unsupported encoding: message encoding {record.message_encoding!r} with "
+                f"schema encoding {senc!r} (supported: cdr/ros2msg, json/jsonschema, "
+                "protobuf/protobuf)"
+            )
+    for handler in handlers:
+        handler.channel_seen = True
+        handler.decoder = decoder
+        handler.unsupported = unsupported
+        handler.schema_name = schema.name if schema is not None else ""
 
 
 def _stream_error(
@@ -457,7 +636,8 @@ def read_recording(
     size = path.stat().st_size
     r = _Reader(path, topic_map)
     schemas: dict[int, Schema] = {}
-    channels: dict[int, _Topic] = {}
+    channels: dict[int, list[_Topic]] = {}
+    file_topics: dict[str, str] = {}
     metadata: dict[str, dict[str, str]] = {}
     n_msgs = 0
     n_all = 0
@@ -469,31 +649,22 @@ def read_recording(
             for record in stream.records:
                 if isinstance(record, Message):
                     n_all += 1
-                    topic = channels.get(record.channel_id)
-                    if topic is not None:
-                        topic.add(record)
+                    handlers = channels.get(record.channel_id)
+                    if handlers is not None:
+                        decoded = handlers[0].decode(record)
+                        for handler in handlers:
+                            handler.add(record, decoded)
                         n_msgs += 1
                         r.last_log_time = record.log_time
                 elif isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Channel):
-                    topic = r.by_topic.get(record.topic)
-                    if topic is not None:
-                        schema = schemas.get(record.schema_id) if record.schema_id else None
-                        topic.channel_seen = True
-                        try:
-                            topic.decoder = _decoder_for(record, schema)
-                        except McapError as exc:
-                            topic.unsupported = f"schema {record.schema_id} cannot be used ({exc})"
-                        else:
-                            if topic.decoder is None:
-                                senc = schema.encoding if schema is not None else "none"
-                                topic.unsupported = (
-                                    f"unsupported encoding: message encoding "
-                                    f"{record.message_encoding!r} with schema encoding {senc!r} "
-                                    "(supported: cdr/ros2msg, json/jsonschema, protobuf/protobuf)"
-                                )
-                        channels[record.id] = topic
+                    schema = schemas.get(record.schema_id) if record.schema_id else None
+                    file_topics[record.topic] = schema.name if schema is not None else ""
+                    handlers = r.by_topic.get(record.topic)
+                    if handlers is not None:
+                        _open_channel(record, schema, handlers)
+                        channels[record.id] = handlers
                 elif isinstance(record, Metadata):
                     metadata[record.name] = dict(record.metadata)
                 elif isinstance(record, Footer):
@@ -505,72 +676,58 @@ def read_recording(
         if not footer:
             raise _stream_error(path, EndOfFile(), hashing, r)
         hashing.drain()
-    for group in ("command", "state"):
-        for spec in getattr(topic_map, group):
-            topic = r.by_topic[spec.topic]
-            if not topic.channel_seen:
-                if n_all == 0:
-                    raise McapIngestError(
-                        "empty episode: the file holds no messages",
-                        kind=E.EMPTY_EPISODE,
-                        file=path,
-                        topic=spec.topic,
-                    )
-                raise McapIngestError(
-                    f"{group} topic {spec.topic} is missing from the file",
-                    kind=E.MISSING_TOPIC,
-                    file=path,
-                    topic=spec.topic,
-                )
-            if topic.times.n == 0:
-                raise McapIngestError(
-                    f"empty episode: {group} topic {spec.topic} has no messages",
-                    kind=E.EMPTY_EPISODE,
-                    file=path,
-                    topic=spec.topic,
-                )
 
-    def group_series(group: str) -> list[TopicSeries]:
-        return [r.by_topic[s.topic].series() for s in getattr(topic_map, group)]
+    def has_topics() -> str:
+        listed = ", ".join(f"{t} ({n or 'schemaless'})" for t, n in sorted(file_topics.items()))
+        return f"the file has: {listed or 'no topics'}"
 
-    command = group_series("command")
-    state = group_series("state")
-    env = []
-    for spec in topic_map.environment_state:
-        topic = r.by_topic[spec.topic]
-        if topic.times.n == 0:
-            raise McapIngestError(
-                f"environment_state topic {spec.topic} has no messages",
+    def missing(handler: _Topic) -> McapIngestError:
+        if n_all == 0:
+            return McapIngestError(
+                "empty episode: the file holds no messages",
+                kind=E.EMPTY_EPISODE,
+                file=path,
+                topic=handler.topic,
+            )
+        if not handler.channel_seen:
+            return McapIngestError(
+                f"map entry {handler.where}: topic {handler.topic} is missing from the file; "
+                + has_topics(),
                 kind=E.MISSING_TOPIC,
                 file=path,
-                topic=spec.topic,
+                topic=handler.topic,
             )
-        env.append(topic.series())
-    extras = {}
-    for name, spec in topic_map.extras.items():
-        topic = r.by_topic[spec.topic]
-        if topic.times.n == 0:
-            raise McapIngestError(
-                f"extra {name!r}: topic {spec.topic} has no messages",
-                kind=E.MISSING_TOPIC,
-                file=path,
-                topic=spec.topic,
-            )
-        extras[name] = topic.series()
-    images = {}
-    for name, spec in topic_map.images.items():
-        topic = r.by_topic[spec.topic]
-        if topic.times.n == 0 or topic.image_shape is None:
-            raise McapIngestError(
-                f"camera {name!r}: topic {spec.topic} has no messages",
-                kind=E.MISSING_TOPIC,
-                file=path,
-                topic=spec.topic,
-            )
-        images[name] = ImageSeries(spec.topic, topic.times.array()[:, 0], topic.image_shape)
-    markers = None
-    if topic_map.split is not None and topic_map.split.by_topic is not None:
-        markers = r.by_topic[topic_map.split.by_topic].times.array()[:, 0]
+        kind = E.EMPTY_EPISODE if handler.role in ("command", "state") else E.MISSING_TOPIC
+        return McapIngestError(
+            f"{'empty episode: ' if kind == E.EMPTY_EPISODE else ''}map entry {handler.where}: "
+            f"topic {handler.topic} has no messages",
+            kind=kind,
+            file=path,
+            topic=handler.topic,
+        )
+
+    every = [
+        *r.groups["command"],
+        *r.groups["state"],
+        *r.groups["environment_state"],
+        *r.extras.values(),
+        *r.images.values(),
+    ]
+    for handler in every:
+        if handler.count == 0:
+            raise missing(handler)
+    if r.marker is not None and not r.marker.channel_seen:
+        raise missing(r.marker)
+
+    command = [h.series() for h in r.groups["command"]]
+    state = [h.series() for h in r.groups["state"]]
+    env = [h.series() for h in r.groups["environment_state"]]
+    extras = {name: h.series() for name, h in r.extras.items()}
+    images = {
+        name: ImageSeries(h.topic, h.times.array()[:, 0], h.image_shape)  # type: ignore[arg-type]
+        for name, h in r.images.items()
+    }
+    markers = r.marker.times.array()[:, 0] if r.marker is not None else None
     return McapRecording(
         path=path,
         sha256=hashing.sha.hexdigest(),
@@ -637,7 +794,7 @@ def iter_frame_images(
                 for name in names_by_topic[topic]:
                     if i in needed[name]:
                         held[name][i] = decode_image(
-                            dec(record.data), r.by_topic[topic], record.log_time
+                            dec(record.data), r.images[name], record.log_time
                         )
                 while frame < n_frames and ready(frame):
                     yield {n: held[n][int(picks[n][frame])] for n in picks}

@@ -31,13 +31,14 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from csdw_core.io.configs import load_model
 
 Interpolation = Literal["hold", "linear", "nearest"]
-_FIELD_PATH = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
+_SEGMENT = r"[A-Za-z_][A-Za-z0-9_]*(\[\d+\])*"
+_FIELD_PATH = re.compile(rf"^{_SEGMENT}(\.{_SEGMENT})*$")
 
 
 def _check_path(value: str | None, what: str) -> str | None:
     if value is not None and not _FIELD_PATH.match(value):
         raise ValueError(
-            f"{what} {value!r} must be a dotted path of identifiers (e.g. header.stamp)"
+            f"{what} {value!r} must be a dotted path of identifiers, optionally indexed (e.g. header.stamp, points[0].positions)"
         )
     return value
 
@@ -60,9 +61,9 @@ class StreamSpec(_Spec):
     """One topic's numeric array mapped onto a span of an output vector (``action``, ``observation.state``)."""
 
     field: str = "position"
-    """Dotted path into the decoded message of the numeric array (e.g. ``position`` of ``sensor_msgs/msg/JointState``)."""
+    """Dotted path into the decoded message of the numeric array (e.g. ``position`` of ``sensor_msgs/msg/JointState``, ``points[0].positions`` of ``trajectory_msgs/msg/JointTrajectory``)."""
     names_field: str | None = None
-    """Dotted path of the message's name list (``name`` of JointState); joints match by name when a message carries names, by index otherwise."""
+    """Dotted path of the message's name list (``name`` of JointState); ``None`` uses a ``name``/``names``/``joint_names`` list beside the field or at the top of the message when there is one. Joints match by name when a message carries names, by index otherwise."""
     joints: list[str] | None = None
     """Output channel names of this topic, in order; ``None`` takes every value (names from the messages, else ``<topic>/<i>``)."""
     interpolation: Interpolation | None = None

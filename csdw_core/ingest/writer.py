@@ -208,8 +208,29 @@ class DatasetSink:
         if self.dataset is None:
             raise McapIngestError("no episode was written", kind=E.EMPTY_EPISODE, file=self.root)
         self.dataset.finalize()
+        _order_stats(self.root)
         body = {"format": FORMAT, **meta, "report": report.model_dump(mode="json")}
         (self.root / INGEST_META).write_text(json.dumps(body, indent=2))
+
+
+def _order_stats(root: Path) -> None:
+    """Rewrite ``meta/stats.json`` with its features in ``info.json`` order.
+
+    lerobot 0.6 aggregates the per-episode stats through a set, so the top-level
+    key order of ``stats.json`` changes from run to run (same content). Ordering
+    the keys as the features of ``info.json`` (then any others, sorted) makes two
+    ingests of the same input byte-identical; the values and the serializer
+    (lerobot's ``write_json``) are unchanged.
+    """
+    from lerobot.utils.io_utils import write_json
+
+    path = root / "meta" / "stats.json"
+    if not path.is_file():
+        return
+    stats = json.loads(path.read_text())
+    order = list(json.loads((root / "meta" / "info.json").read_text()).get("features", {}))
+    keys = [k for k in order if k in stats] + sorted(k for k in stats if k not in order)
+    write_json({k: stats[k] for k in keys}, path)
 
 
 def episode_features(

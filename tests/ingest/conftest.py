@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from csdw_core.ingest.synth import SynthStream, teleop_streams, teleop_topic_map
+from synth import SynthStream, teleop_streams, teleop_topic_map
 from csdw_core.ingest.topic_map import TopicMap
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")

@@ -7,13 +7,15 @@ from pathlib import Path
 
 import numpy as np
 
-from csdw_core.ingest.synth import SynthStream, arm_joint_names
+from synth import SynthStream, arm_joint_names
 from csdw_core.ingest.topic_map import TopicMap
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 FPS = 30
 NS = 1_000_000_000
+T0_NS = 1_700_000_000 * NS
+"""Start of the test recordings (2023-11-14): header stamps must be plausible wall-clock times."""
 
 
 def lag_streams(n: int = 90, fps: int = FPS, lag: int = 1, seed: int = 0) -> list[SynthStream]:
@@ -23,7 +25,7 @@ def lag_streams(n: int = 90, fps: int = FPS, lag: int = 1, seed: int = 0) -> lis
     the grid ``state[k] == command[k - lag]``.
     """
     rng = np.random.default_rng(seed)
-    t = 1_000 * NS + (np.arange(n, dtype=np.int64) * NS) // fps
+    t = T0_NS + (np.arange(n, dtype=np.int64) * NS) // fps
     u = np.cumsum(rng.normal(0, 0.05, size=(n, 3)), axis=0)
     s = np.concatenate([np.repeat(u[:1], lag, axis=0), u[:-lag]])
     names = ["arm_shoulder", "arm_elbow", "arm_wrist"]

@@ -22,7 +22,7 @@ from csdw_core.ingest import ingest_mcap
 from csdw_core.ingest.align import build_episodes
 from csdw_core.ingest.errors import McapIngestError
 from csdw_core.ingest.mcap_source import read_recording
-from csdw_core.ingest.synth import write_synthetic_mcap
+from synth import write_synthetic_mcap
 from csdw_core.ingest.writer import INGEST_META
 
 

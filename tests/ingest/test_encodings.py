@@ -12,7 +12,7 @@ from ingest_helpers import FPS, lag_map, lag_streams, read_dataset
 from csdw_core.constants import ACTION, OBS_STATE
 from csdw_core.episodes import Episode
 from csdw_core.ingest import ingest_mcap
-from csdw_core.ingest.synth import write_synthetic_mcap
+from synth import write_synthetic_mcap
 from csdw_core.ingest.writer import INGEST_META
 
 

@@ -15,7 +15,7 @@ from csdw_core.ingest.align import (
     split_by_gap,
     split_by_markers,
 )
-from csdw_core.ingest.synth import arm_joint_names
+from synth import arm_joint_names
 from csdw_core.ingest.topic_map import TopicMap, load_topic_map
 
 ARCH_YAML = """
