@@ -452,8 +452,7 @@ class _Topic:
             raw = get_field(decoded, self.field_parts)
         except (AttributeError, KeyError, IndexError, TypeError):
             raise self.fail(
-                f"message {self.count} has no field "
-                f"{'.'.join(str(x) for x in self.field_parts)!r}",
+                f"message {self.count} has no field {'.'.join(str(x) for x in self.field_parts)!r}",
                 E.BAD_FIELD,
                 t,
             ) from None

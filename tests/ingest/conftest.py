@@ -5,8 +5,8 @@ from __future__ import annotations
 import os
 
 import pytest
-
 from synth import SynthStream, teleop_streams, teleop_topic_map
+
 from csdw_core.ingest.topic_map import TopicMap
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")

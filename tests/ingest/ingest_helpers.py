@@ -6,8 +6,8 @@ import os
 from pathlib import Path
 
 import numpy as np
-
 from synth import SynthStream, arm_joint_names
+
 from csdw_core.ingest.topic_map import TopicMap
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")

@@ -50,7 +50,38 @@ COMPRESSED_IMAGE = (
     "std_msgs/Header header\nstring format\nuint8[] data\n" + _TIME,
 )
 
-Kind = Literal["joint", "int32", "poses", "image"]
+ROBOT_FRAME = (
+    "csdw_msgs/msg/RobotFrame",
+    "std_msgs/Header header\nstring[] name\nfloat64[] action\nfloat64[] observation_state\n"
+    + _TIME,
+)
+_MULTIARRAY_LAYOUT = """================================================================================
+MSG: std_msgs/MultiArrayLayout
+MultiArrayDimension[] dim
+uint32 data_offset
+================================================================================
+MSG: std_msgs/MultiArrayDimension
+string label
+uint32 size
+uint32 stride
+"""
+FLOAT64_MULTIARRAY = (
+    "std_msgs/msg/Float64MultiArray",
+    "MultiArrayLayout layout\nfloat64[] data\n" + _MULTIARRAY_LAYOUT,
+)
+JOINT_TRAJECTORY = (
+    "trajectory_msgs/msg/JointTrajectory",
+    "std_msgs/Header header\nstring[] joint_names\nJointTrajectoryPoint[] points\n"
+    + _TIME
+    + "================================================================================\n"
+    "MSG: trajectory_msgs/JointTrajectoryPoint\nfloat64[] positions\nfloat64[] velocities\n"
+    "float64[] accelerations\nfloat64[] effort\nbuiltin_interfaces/Duration time_from_start\n"
+    "================================================================================\n"
+    "MSG: builtin_interfaces/Duration\nint32 sec\nuint32 nanosec\n",
+)
+
+Kind = Literal["joint", "int32", "poses", "image", "frame", "multiarray", "trajectory"]
+StampStyle = Literal["nanosec", "nsec", "float", "int"]
 Encoding = Literal["cdr", "json", "protobuf"]
 
 
@@ -66,6 +97,11 @@ class SynthStream:
         values: ``(N, D)`` values (``(N, H, W, 3)`` uint8 for images).
         names: joint names carried by every message (``None``: no names).
         stamps_ns: ``(N,)`` header stamps (default: the log times).
+        state_values: ``(N, D)`` the ``observation_state`` array of a ``frame``
+            message (command and measured state in one message; ``values`` is
+            its ``action``).
+        stamp_style: how JSON messages carry the stamp: ``{sec, nanosec}`` (ROS 2),
+            ``{sec, nsec}`` (Foxglove), float seconds or integer nanoseconds.
     """
 
     topic: str
@@ -74,10 +110,19 @@ class SynthStream:
     values: np.ndarray
     names: list[str] | None = None
     stamps_ns: np.ndarray | None = None
+    state_values: np.ndarray | None = None
+    stamp_style: StampStyle = "nanosec"
 
 
-def _stamp(ns: int) -> dict[str, int]:
-    return {"sec": int(ns) // 1_000_000_000, "nanosec": int(ns) % 1_000_000_000}
+def _stamp(ns: int, style: StampStyle = "nanosec") -> Any:
+    sec, frac = int(ns) // 1_000_000_000, int(ns) % 1_000_000_000
+    if style == "nanosec":
+        return {"sec": sec, "nanosec": frac}
+    if style == "nsec":
+        return {"sec": sec, "nsec": frac}
+    if style == "float":
+        return int(ns) / 1e9
+    return int(ns)
 
 
 def _png(img: np.ndarray) -> bytes:
@@ -88,10 +133,29 @@ def _png(img: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def _ros_dict(s: SynthStream, i: int) -> dict[str, Any]:
-    stamp = _stamp(s.times_ns[i] if s.stamps_ns is None else s.stamps_ns[i])
+def _ros_dict(s: SynthStream, i: int, style: StampStyle = "nanosec") -> dict[str, Any]:
+    stamp = _stamp(s.times_ns[i] if s.stamps_ns is None else s.stamps_ns[i], style)
     header = {"stamp": stamp, "frame_id": ""}
     v = s.values[i]
+    if s.kind == "frame":
+        assert s.state_values is not None
+        return {
+            "header": header,
+            "name": list(s.names or []),
+            "action": [float(x) for x in v],
+            "observation_state": [float(x) for x in s.state_values[i]],
+        }
+    if s.kind == "multiarray":
+        return {"layout": {"dim": [], "data_offset": 0}, "data": [float(x) for x in v]}
+    if s.kind == "trajectory":
+        point = {
+            "positions": [float(x) for x in v],
+            "velocities": [],
+            "accelerations": [],
+            "effort": [],
+            "time_from_start": {"sec": 0, "nanosec": 0},
+        }
+        return {"header": header, "joint_names": list(s.names or []), "points": [point]}
     if s.kind == "joint":
         return {
             "header": header,
@@ -150,13 +214,27 @@ def protobuf_classes() -> dict[str, Any]:
     )
     js.field.add(name="name", number=2, type=F.TYPE_STRING, label=F.LABEL_REPEATED)
     js.field.add(name="position", number=3, type=F.TYPE_DOUBLE, label=F.LABEL_REPEATED)
+    rf = fdp.message_type.add(name="RobotFrame")
+    rf.field.add(
+        name="timestamp",
+        number=1,
+        type=F.TYPE_MESSAGE,
+        type_name=".csdw.test.Time",
+        label=F.LABEL_OPTIONAL,
+    )
+    rf.field.add(name="name", number=2, type=F.TYPE_STRING, label=F.LABEL_REPEATED)
+    rf.field.add(name="action", number=3, type=F.TYPE_DOUBLE, label=F.LABEL_REPEATED)
+    rf.field.add(name="observation_state", number=4, type=F.TYPE_DOUBLE, label=F.LABEL_REPEATED)
     i32 = fdp.message_type.add(name="Int32")
     i32.field.add(name="data", number=1, type=F.TYPE_INT32, label=F.LABEL_OPTIONAL)
     pool = descriptor_pool.DescriptorPool()
     fd = pool.Add(fdp)
     fds = descriptor_pb2.FileDescriptorSet()
     fds.file.append(fdp)
-    out = {n: GetMessageClass(fd.message_types_by_name[n]) for n in ("JointState", "Int32")}
+    out = {
+        n: GetMessageClass(fd.message_types_by_name[n])
+        for n in ("JointState", "Int32", "RobotFrame")
+    }
     out["_fds"] = fds.SerializeToString()
     return out
 
@@ -172,6 +250,9 @@ _JSON_SCHEMAS = {
     },
     "int32": {"type": "object", "properties": {"data": {"type": "integer"}}},
     "poses": {"type": "object", "properties": {"poses": {"type": "array"}}},
+    "frame": {"type": "object"},
+    "multiarray": {"type": "object"},
+    "trajectory": {"type": "object"},
 }
 
 
@@ -196,6 +277,9 @@ def write_synthetic_mcap(
                 "int32": INT32,
                 "poses": POSE_ARRAY,
                 "image": COMPRESSED_IMAGE,
+                "frame": ROBOT_FRAME,
+                "multiarray": FLOAT64_MULTIARRAY,
+                "trajectory": JOINT_TRAJECTORY,
             }
             schemas = {}
             for s in streams:
@@ -227,25 +311,34 @@ def write_synthetic_mcap(
                 channels[s.topic] = w.register_channel(s.topic, "json", sid)
             for t, k, i in _ordered(streams):
                 s = streams[k]
-                d = _ros_dict(s, i)
+                d = _ros_dict(s, i, s.stamp_style)
                 w.add_message(
                     channels[s.topic], log_time=t, data=json.dumps(d).encode(), publish_time=t
                 )
         elif encoding == "protobuf":
             classes = protobuf_classes()
             for s in streams:
-                if s.kind not in ("joint", "int32"):
-                    raise ValueError("the protobuf writer carries joint and int32 streams only")
-                name = "csdw.test.JointState" if s.kind == "joint" else "csdw.test.Int32"
+                if s.kind not in ("joint", "int32", "frame"):
+                    raise ValueError("the protobuf writer carries joint, frame and int32 streams")
+                name = {"joint": "JointState", "int32": "Int32", "frame": "RobotFrame"}[s.kind]
+                name = f"csdw.test.{name}"
                 sid = w.register_schema(name=name, encoding="protobuf", data=classes["_fds"])
                 channels[s.topic] = w.register_channel(s.topic, "protobuf", sid)
             for t, k, i in _ordered(streams):
                 s = streams[k]
-                if s.kind == "joint":
+                if s.kind in ("joint", "frame"):
                     st = int(s.times_ns[i] if s.stamps_ns is None else s.stamps_ns[i])
-                    msg = classes["JointState"](
-                        name=list(s.names or []), position=[float(x) for x in s.values[i]]
-                    )
+                    if s.kind == "joint":
+                        msg = classes["JointState"](
+                            name=list(s.names or []), position=[float(x) for x in s.values[i]]
+                        )
+                    else:
+                        assert s.state_values is not None
+                        msg = classes["RobotFrame"](
+                            name=list(s.names or []),
+                            action=[float(x) for x in s.values[i]],
+                            observation_state=[float(x) for x in s.state_values[i]],
+                        )
                     msg.timestamp.seconds = st // 1_000_000_000
                     msg.timestamp.nanos = st % 1_000_000_000
                 else:

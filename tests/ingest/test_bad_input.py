@@ -15,6 +15,7 @@ import pytest
 from ingest_helpers import FPS, NS, lag_map, lag_streams, read_dataset
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
+from synth import write_synthetic_mcap
 
 from csdw_core.cli import run_app
 from csdw_core.ingest import errors as E
@@ -22,7 +23,6 @@ from csdw_core.ingest import ingest_mcap
 from csdw_core.ingest.align import build_episodes
 from csdw_core.ingest.errors import McapIngestError
 from csdw_core.ingest.mcap_source import read_recording
-from synth import write_synthetic_mcap
 from csdw_core.ingest.writer import INGEST_META
 
 

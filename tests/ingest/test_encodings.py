@@ -8,11 +8,11 @@ import json
 import numpy as np
 import pytest
 from ingest_helpers import FPS, lag_map, lag_streams, read_dataset
+from synth import write_synthetic_mcap
 
 from csdw_core.constants import ACTION, OBS_STATE
 from csdw_core.episodes import Episode
 from csdw_core.ingest import ingest_mcap
-from synth import write_synthetic_mcap
 from csdw_core.ingest.writer import INGEST_META
 
 

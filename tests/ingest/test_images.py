@@ -6,9 +6,9 @@ import json
 
 import numpy as np
 from ingest_helpers import FPS
+from synth import teleop_streams, teleop_topic_map, write_synthetic_mcap
 
 from csdw_core.ingest import TopicMap, ingest_mcap
-from synth import teleop_streams, teleop_topic_map, write_synthetic_mcap
 
 
 def test_nearest_image_per_frame(tmp_path):

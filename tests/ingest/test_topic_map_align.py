@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import yaml
+from synth import arm_joint_names
 
 from csdw_core.errors import ConfigError
 from csdw_core.ingest.align import (
@@ -15,7 +16,6 @@ from csdw_core.ingest.align import (
     split_by_gap,
     split_by_markers,
 )
-from synth import arm_joint_names
 from csdw_core.ingest.topic_map import TopicMap, load_topic_map
 
 ARCH_YAML = """
