@@ -40,8 +40,9 @@ def _bare_decode(files: list[Path]) -> tuple[float, int]:
 
 
 def main(quick: bool = False) -> dict:
-    from csdw_core.ingest import TopicMap, ingest_mcap
     from synth import teleop_streams, teleop_topic_map, write_synthetic_mcap
+
+    from csdw_core.ingest import TopicMap, ingest_mcap
 
     n_files = 3 if quick else 8
     seconds = 10.0 if quick else 30.0
