@@ -1,9 +1,11 @@
 """Read LeRobot datasets from a local root (codebase v3.0 and v2.1).
 
-* **v3.0**: metadata through lerobot's own :class:`LeRobotDatasetMetadata`
-  (``root=...``, offline); frames straight from the data parquet files with
-  pyarrow, one read per file, split by episode (``LeRobotDataset.__getitem__``
-  decodes one frame at a time and is ~1000x slower for whole columns).
+* **v3.0**: metadata straight from ``meta/info.json``, ``meta/episodes/*.parquet``
+  and ``meta/tasks.parquet`` (json and pyarrow: importing ``lerobot.datasets``
+  costs ~11 s of CPU and 1 GB, and readers only need these columns); frames
+  straight from the data parquet files with pyarrow, one read per file, split by
+  episode (``LeRobotDataset.__getitem__`` decodes one frame at a time and is
+  ~1000x slower for whole columns).
 * **v2.1**: lerobot 0.6 refuses to open it (``BackwardCompatibilityError``) and
   ships an in-place converter (``lerobot.scripts.convert_dataset_v21_to_v30``)
   that rewrites the dataset, moves the original aside and concatenates videos.
@@ -13,16 +15,21 @@
   ``meta/tasks.jsonl`` and one parquet file per episode at ``info.data_path``.
   The tests check this reader against lerobot's converter on the same data.
 
-Every problem is a :class:`~csdw_core.errors.DatasetError` naming the file, the
-episode and the field.
+Every value read from the metadata is checked (``fps`` a positive number,
+``features`` an object, ``chunks_size`` a positive integer, ``data_path`` a
+template with known placeholders only, lengths and indices non-negative
+integers) and every data path resolves inside the dataset root. Every problem is
+a :class:`~csdw_core.errors.DatasetError` naming the file, the episode and the
+field.
 """
 
 from __future__ import annotations
 
 import json
-import logging
+import math
 import os
 import re
+import string
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,7 +43,7 @@ import pyarrow.parquet as pq
 from csdw_core.channels import ChannelMap, PairedChannels, pair_channels
 from csdw_core.constants import ACTION, EPISODE_INDEX, FRAME_INDEX, INDEX, OBS_STATE, TIMESTAMP
 from csdw_core.episodes import Episode
-from csdw_core.errors import ChannelMapError, ConfigError, CsdwError, DatasetError
+from csdw_core.errors import ChannelMapError, ConfigError, DatasetError
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # never reach the Hub from a reader
 
@@ -117,13 +124,6 @@ class DatasetInfo:
         return sorted(self.episode_lengths)
 
 
-def _quiet_lerobot() -> None:
-    # torchcodec cannot load without FFmpeg here; lerobot logs a long traceback
-    # at import before falling back to pyav, which the pipeline never needs.
-    logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
-    logging.getLogger("lerobot.datasets.utils").setLevel(logging.ERROR)
-
-
 def _read_json(path: Path) -> Any:
     try:
         return json.loads(path.read_text())
@@ -139,9 +139,12 @@ def _read_jsonl(path: Path) -> list[dict]:
         if not line.strip():
             continue
         try:
-            rows.append(json.loads(line))
+            row = json.loads(line)
         except json.JSONDecodeError as exc:
             raise DatasetError(f"line {lineno} is not JSON: {exc}", file=path) from exc
+        if not isinstance(row, dict):
+            raise DatasetError(f"line {lineno} is not a JSON object", file=path)
+        rows.append(row)
     return rows
 
 
@@ -157,49 +160,154 @@ def _names_of(features: dict[str, dict], info_file: Path) -> dict[str, list[str]
     return out
 
 
-def _read_v30(root: Path, raw: dict) -> DatasetInfo:
-    info_file = root / INFO_FILE
-    if not (root / "meta" / "episodes").is_dir():
+def _fps(raw: dict, info_file: Path) -> float:
+    value = raw.get("fps")
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise DatasetError(f"fps must be a number, got {value!r}", file=info_file, field="fps")
+    if value <= 0 or value > 10_000:
         raise DatasetError(
-            "missing meta/episodes/ (a v3.0 dataset needs its episode index)",
-            file=root / "meta" / "episodes",
+            f"fps must be in (0, 10000] frames/s, got {value!r}", file=info_file, field="fps"
         )
-    _quiet_lerobot()
-    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+    return float(value)
 
-    try:
-        meta = LeRobotDatasetMetadata(repo_id=f"local/{root.name}", root=root)
-    except CsdwError:
-        raise
-    except Exception as exc:  # lerobot raises many kinds on malformed metadata
+
+def _features(raw: dict, info_file: Path) -> dict[str, dict]:
+    feats = raw.get("features")
+    if not isinstance(feats, dict) or not all(isinstance(v, dict) for v in feats.values()):
         raise DatasetError(
-            f"lerobot cannot read the dataset metadata: {type(exc).__name__}: {exc}",
-            file=root / "meta",
+            f"features must map each feature key to an object, got {type(feats).__name__}",
+            file=info_file,
+            field="features",
+        )
+    return {str(k): dict(v) for k, v in feats.items()}
+
+
+def _non_negative_int(value: Any, *, file: Path, field: str, episode: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or int(value) < 0:
+        raise DatasetError(
+            f"{field} must be a non-negative integer, got {value!r}",
+            file=file,
+            episode=episode,
+            field=field,
+        )
+    return int(value)
+
+
+def _path_template(raw: dict, info_file: Path, placeholders: tuple[str, ...]) -> str:
+    """``data_path`` of info.json, checked: a relative template using only ``placeholders``."""
+    template = raw.get("data_path")
+    if not isinstance(template, str) or not template:
+        raise DatasetError(
+            f"data_path must be a path template, got {template!r}",
+            file=info_file,
+            field="data_path",
+        )
+    try:
+        used = {f for _, f, _, _ in string.Formatter().parse(template) if f is not None}
+    except ValueError as exc:
+        raise DatasetError(
+            f"data_path {template!r} is not a valid template: {exc}",
+            file=info_file,
+            field="data_path",
         ) from exc
-    episodes = meta.episodes
-    if episodes is None or len(episodes) == 0:
-        raise DatasetError("the dataset has no episodes", file=root / "meta" / "episodes")
-    cols = episodes.select_columns(
-        ["episode_index", "length", "data/chunk_index", "data/file_index"]
-    ).to_dict()
-    lengths, files = {}, {}
-    for ep, length, chunk, fidx in zip(
-        cols["episode_index"],
-        cols["length"],
-        cols["data/chunk_index"],
-        cols["data/file_index"],
-        strict=True,
-    ):
-        lengths[int(ep)] = int(length)
-        files[int(ep)] = root / meta.data_path.format(chunk_index=int(chunk), file_index=int(fidx))
-    tasks = {}
-    if meta.tasks is not None:
-        tasks = {int(row.task_index): str(task) for task, row in meta.tasks.iterrows()}
-    features = dict(meta.features)
+    unknown = sorted(used - set(placeholders))
+    if unknown:
+        raise DatasetError(
+            f"data_path {template!r} uses unknown placeholders {unknown}; allowed: "
+            f"{list(placeholders)}",
+            file=info_file,
+            field="data_path",
+        )
+    return template
+
+
+def inside_root(
+    root: Path, rel: str, *, file: Path, field: str, episode: int | None = None
+) -> Path:
+    """``root / rel``, refused unless it resolves inside ``root`` (no ``..``, no absolute path, no
+    symlink out)."""
+    base = root.resolve()
+    target = (root / rel).resolve()
+    if Path(rel).is_absolute() or not target.is_relative_to(base):
+        raise DatasetError(
+            f"{field} {rel!r} resolves to {target}, outside the dataset root {base}",
+            file=file,
+            episode=episode,
+            field=field,
+        )
+    return target
+
+
+def _format_path(template: str, info_file: Path, episode: int, **values: int) -> str:
+    try:
+        return template.format(**values)
+    except (KeyError, IndexError, ValueError) as exc:
+        raise DatasetError(
+            f"data_path {template!r} cannot be filled in: {exc}",
+            file=info_file,
+            episode=episode,
+            field="data_path",
+        ) from exc
+
+
+_V30_EPISODE_COLUMNS = ("episode_index", "length", "data/chunk_index", "data/file_index")
+
+
+def _read_v30(root: Path, raw: dict) -> DatasetInfo:
+    """v3.0 metadata straight from ``meta/`` (pyarrow and json; lerobot is not imported)."""
+    info_file = root / INFO_FILE
+    fps = _fps(raw, info_file)
+    features = _features(raw, info_file)
+    for ft in features.values():  # as lerobot's metadata holds them
+        if isinstance(ft.get("shape"), list):
+            ft["shape"] = tuple(ft["shape"])
+    template = _path_template(raw, info_file, ("chunk_index", "file_index"))
+    ep_dir = root / "meta" / "episodes"
+    files_meta = sorted(ep_dir.glob("**/*.parquet")) if ep_dir.is_dir() else []
+    if not ep_dir.is_dir():
+        raise DatasetError(
+            "missing meta/episodes/ (a v3.0 dataset needs its episode index)", file=ep_dir
+        )
+    if not files_meta:
+        raise DatasetError("the dataset has no episodes", file=ep_dir)
+    lengths: dict[int, int] = {}
+    files: dict[int, Path] = {}
+    for mf in files_meta:
+        inside_root(root, str(mf.relative_to(root)), file=mf, field="meta/episodes")
+        try:
+            table = pq.read_table(mf, columns=list(_V30_EPISODE_COLUMNS))
+        except (pa.ArrowInvalid, OSError, KeyError) as exc:
+            raise DatasetError(f"cannot read episode metadata: {exc}", file=mf) from exc
+        cols = {c: table.column(c).to_pylist() for c in _V30_EPISODE_COLUMNS}
+        for i in range(table.num_rows):
+            ep = _non_negative_int(cols["episode_index"][i], file=mf, field="episode_index")
+            lengths[ep] = _non_negative_int(cols["length"][i], file=mf, field="length", episode=ep)
+            chunk = _non_negative_int(
+                cols["data/chunk_index"][i], file=mf, field="data/chunk_index", episode=ep
+            )
+            fidx = _non_negative_int(
+                cols["data/file_index"][i], file=mf, field="data/file_index", episode=ep
+            )
+            rel = _format_path(template, info_file, ep, chunk_index=chunk, file_index=fidx)
+            files[ep] = inside_root(root, rel, file=info_file, field="data_path", episode=ep)
+    if not lengths:
+        raise DatasetError("the dataset has no episodes", file=ep_dir)
+    tasks: dict[int, str] = {}
+    tasks_file = root / "meta" / "tasks.parquet"
+    if tasks_file.is_file():
+        try:
+            t = pq.read_table(tasks_file)
+        except (pa.ArrowInvalid, OSError) as exc:
+            raise DatasetError(f"cannot read tasks: {exc}", file=tasks_file) from exc
+        if "task_index" in t.column_names and "task" in t.column_names:
+            for ti, text in zip(
+                t.column("task_index").to_pylist(), t.column("task").to_pylist(), strict=True
+            ):
+                tasks[_non_negative_int(ti, file=tasks_file, field="task_index")] = str(text)
     return DatasetInfo(
         root=root,
-        codebase_version=str(meta.info.codebase_version),
-        fps=float(meta.fps),
+        codebase_version="v3.0",
+        fps=fps,
         features=features,
         num_episodes=len(lengths),
         num_frames=sum(lengths.values()),
@@ -215,35 +323,47 @@ def _read_v21(root: Path, raw: dict) -> DatasetInfo:
     for key in ("fps", "features", "data_path"):
         if key not in raw:
             raise DatasetError(f"info.json lacks {key!r}", file=info_file, field=key)
-    chunks_size = int(raw.get("chunks_size", 1000))
-    episodes = _read_jsonl(root / "meta" / "episodes.jsonl")
+    fps = _fps(raw, info_file)
+    features = _features(raw, info_file)
+    template = _path_template(raw, info_file, ("episode_chunk", "episode_index"))
+    chunks_size = raw.get("chunks_size", 1000)
+    if isinstance(chunks_size, bool) or not isinstance(chunks_size, int) or chunks_size <= 0:
+        raise DatasetError(
+            f"chunks_size must be a positive integer, got {chunks_size!r}",
+            file=info_file,
+            field="chunks_size",
+        )
+    episodes_file = root / "meta" / "episodes.jsonl"
+    episodes = _read_jsonl(episodes_file)
     if not episodes:
-        raise DatasetError("the dataset has no episodes", file=root / "meta" / "episodes.jsonl")
+        raise DatasetError("the dataset has no episodes", file=episodes_file)
     lengths, files = {}, {}
     for row in episodes:
-        try:
-            ep, length = int(row["episode_index"]), int(row["length"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise DatasetError(
-                f"episode record {row} lacks episode_index/length",
-                file=root / "meta" / "episodes.jsonl",
-                field="length",
-            ) from exc
-        lengths[ep] = length
-        files[ep] = root / raw["data_path"].format(
-            episode_chunk=ep // chunks_size, episode_index=ep
+        for key in ("episode_index", "length"):
+            if key not in row:
+                raise DatasetError(
+                    f"episode record {row} lacks {key}", file=episodes_file, field=key
+                )
+        ep = _non_negative_int(row["episode_index"], file=episodes_file, field="episode_index")
+        lengths[ep] = _non_negative_int(
+            row["length"], file=episodes_file, field="length", episode=ep
         )
+        rel = _format_path(
+            template, info_file, ep, episode_chunk=ep // chunks_size, episode_index=ep
+        )
+        files[ep] = inside_root(root, rel, file=info_file, field="data_path", episode=ep)
     tasks_path = root / "meta" / "tasks.jsonl"
-    tasks = (
-        {int(r["task_index"]): str(r["task"]) for r in _read_jsonl(tasks_path)}
-        if tasks_path.exists()
-        else {}
-    )
-    features = {k: dict(v) for k, v in raw["features"].items()}
+    tasks = {}
+    if tasks_path.exists():
+        for r in _read_jsonl(tasks_path):
+            if "task_index" not in r or "task" not in r:
+                raise DatasetError(f"task record {r} lacks task_index/task", file=tasks_path)
+            ti = _non_negative_int(r["task_index"], file=tasks_path, field="task_index")
+            tasks[ti] = str(r["task"])
     return DatasetInfo(
         root=root,
         codebase_version="v2.1",
-        fps=float(raw["fps"]),
+        fps=fps,
         features=features,
         num_episodes=len(lengths),
         num_frames=sum(lengths.values()),
@@ -255,7 +375,7 @@ def _read_v21(root: Path, raw: dict) -> DatasetInfo:
 
 
 def read_info(root: str | Path) -> DatasetInfo:
-    """Read a LeRobot dataset's metadata (v3.0 through lerobot, v2.1 from its layout).
+    """Read a LeRobot dataset's metadata (v3.0 and v2.1 from their documented layouts).
 
     Raises:
         DatasetError: the root or ``meta/info.json`` is missing or malformed, the
