@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from enum import Enum
 from pathlib import Path
 from typing import Annotated
 
@@ -15,6 +16,14 @@ ingest_app = typer.Typer(
     no_args_is_help=True,
 )
 app.add_typer(ingest_app, name="ingest")
+
+
+class CameraPolicy(str, Enum):
+    """What ``csdw ingest lerobot`` does with the source's camera features."""
+
+    drop = "drop"
+    refuse = "refuse"
+
 
 OutOpt = Annotated[Path, typer.Option("--out", help="Root of the LeRobot v3 dataset to create.")]
 OverwriteOpt = Annotated[
@@ -36,6 +45,8 @@ def _finish(report, report_path: Path | None, overwrite: bool) -> None:
         f"wrote {report.output}: {len(report.kept)} episode(s) kept, "
         f"{len(report.rejected)} rejected"
     )
+    for note in report.notes():
+        console.print(f"note: {note}", markup=False)
 
 
 @ingest_app.command("mcap")
@@ -106,6 +117,14 @@ def lerobot_cmd(
     ] = None,
     overwrite: OverwriteOpt = False,
     report_path: ReportOpt = None,
+    cameras: Annotated[
+        CameraPolicy,
+        typer.Option(
+            "--cameras",
+            help="Camera (image/video) features are not copied: 'drop' ingests without them "
+            "(listed in the report and printed), 'refuse' makes them an error.",
+        ),
+    ] = CameraPolicy.drop,
 ) -> None:
     """A leader/follower LeRobot dataset -> a LeRobot v3 dataset keeping commands and states."""
     from csdw_core.ingest import ingest_lerobot
@@ -118,5 +137,6 @@ def lerobot_cmd(
         channel_map=channel_map,
         overwrite=overwrite,
         progress=True,
+        cameras=cameras.value,
     )
     _finish(report, report_path, overwrite)

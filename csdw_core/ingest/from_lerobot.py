@@ -7,7 +7,9 @@ and names; ``observation.environment_state`` and other numeric per-frame
 features are carried over. The command/state pairing is checked up front with
 :func:`csdw_core.channels.pair_channels` (vectors of different lengths need a
 channel map) and stored in ``meta/csdw_ingest.json`` with the source files'
-SHA-256. Camera features of the source are not copied (numeric features only).
+SHA-256. Camera features of the source are not copied (numeric features only):
+they are listed in the report (``dropped_features``) and on stdout, and
+``cameras="refuse"`` (``--cameras refuse``) makes their presence an error.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import time
 from pathlib import Path
+from typing import Literal
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -30,9 +33,9 @@ from csdw_core.constants import (
     TIMESTAMP,
 )
 from csdw_core.errors import DatasetError
-from csdw_core.ingest.report import EpisodeEntry, IngestReport, SourceFile
+from csdw_core.ingest.report import ActivityTally, EpisodeEntry, IngestReport, SourceFile
+from csdw_core.ingest.staging import ingest_output
 from csdw_core.ingest.writer import DatasetSink, iter_frames, vector_feature
-from csdw_core.io.atomic import atomic_dir
 from csdw_core.io.lerobot_io import iter_episode_frames, read_info
 
 _SKIP = {INDEX, FRAME_INDEX, EPISODE_INDEX, TIMESTAMP, "task_index"}
@@ -54,6 +57,7 @@ def ingest_lerobot(
     channel_map: ChannelMap | str | Path | None = None,
     overwrite: bool = False,
     progress: bool = True,
+    cameras: Literal["drop", "refuse"] = "drop",
 ) -> IngestReport:
     """Re-write a leader/follower LeRobot dataset as a v3 dataset that keeps commands and states.
 
@@ -66,6 +70,8 @@ def ingest_lerobot(
             :class:`ChannelMap` or its YAML/JSON path); required when the names differ.
         overwrite: replace an existing dataset at ``out``.
         progress: show a rich progress bar on stderr.
+        cameras: ``"drop"`` leaves the source's image/video features out (listed in
+            the report's ``dropped_features``); ``"refuse"`` raises instead.
 
     Raises:
         DatasetError: missing source, key or data file, NaN/inf in a frame.
@@ -96,9 +102,19 @@ def ingest_lerobot(
         and ft.get("dtype") not in ("image", "video", "string")
         and k not in (ACTION, OBS_STATE)
     ]
+    camera_keys = [k for k, ft in info.features.items() if ft.get("dtype") in ("image", "video")]
+    if camera_keys and cameras == "refuse":
+        raise DatasetError(
+            f"the source has camera features {camera_keys}, which csdw ingest lerobot does not "
+            "copy (numeric features only); pass --cameras drop to ingest without them",
+            file=info.info_file,
+            field=camera_keys[0],
+        )
     out = Path(out)
     fps = round(info.fps)
-    report = IngestReport(source_kind="lerobot", output=str(out), fps=fps)
+    report = IngestReport(
+        source_kind="lerobot", output=str(out), fps=fps, dropped_features=camera_keys
+    )
     data_files = sorted(set(info.episode_files.values()))
     for f in [info.info_file, *data_files]:
         report.sources.append(
@@ -135,9 +151,11 @@ def ingest_lerobot(
     )
     keys = [command_key, state_key, *extra_keys]
     task_keys = ["task_index"] if "task_index" in info.features else []
-    with atomic_dir(out, overwrite=overwrite) as tmp, DatasetSink(tmp, fps) as sink, bar:
+    with ingest_output(out, overwrite=overwrite) as tmp, DatasetSink(tmp, fps) as sink, bar:
         job = bar.add_task(Path(src_root).name, total=info.num_episodes)
+        tally = ActivityTally(channels.names)
         for ep, arrays in iter_episode_frames(info, keys + task_keys):
+            tally.add(*channels.select(arrays[command_key], arrays[state_key]))
             task = "teleoperated demonstration"
             if task_keys:
                 ti = int(arrays["task_index"][0, 0])
@@ -163,6 +181,7 @@ def ingest_lerobot(
                 )
             )
             bar.update(job, advance=1)
+        report.inactive_channels = tally.inactive()
         report.seconds = time.perf_counter() - started
         meta = {
             "source_kind": "lerobot",

@@ -17,10 +17,10 @@ from csdw_core.ingest import errors as E
 from csdw_core.ingest.align import AlignedEpisode, build_episodes
 from csdw_core.ingest.errors import McapIngestError
 from csdw_core.ingest.mcap_source import iter_frame_images, read_recording
-from csdw_core.ingest.report import EpisodeEntry, IngestReport, SourceFile
+from csdw_core.ingest.report import ActivityTally, EpisodeEntry, IngestReport, SourceFile
+from csdw_core.ingest.staging import ingest_output
 from csdw_core.ingest.topic_map import TopicMap, load_topic_map
 from csdw_core.ingest.writer import DatasetSink, episode_features, iter_frames
-from csdw_core.io.atomic import atomic_dir
 
 DEFAULT_TASK = "teleoperated demonstration"
 
@@ -87,6 +87,17 @@ def _rejected(src: str, exc: IngestError, segment: int = 0) -> EpisodeEntry:
     )
 
 
+def _pair_by_name(action_names: list[str], state_names: list[str]):
+    """The command/state pairing by identical names, or None when the names differ."""
+    from csdw_core.channels import pair_channels
+    from csdw_core.errors import ChannelMapError
+
+    try:
+        return pair_channels(action_names, state_names)
+    except ChannelMapError:
+        return None
+
+
 @contextlib.contextmanager
 def _progress(enabled: bool) -> Iterator[Progress | None]:
     if not enabled:
@@ -151,7 +162,7 @@ def ingest_mcap(
     report = IngestReport(source_kind="mcap", output=str(out), fps=fps)
     total = sum(f.stat().st_size for f in files)
     with (
-        atomic_dir(out, overwrite=overwrite) as tmp,
+        ingest_output(out, overwrite=overwrite) as tmp,
         DatasetSink(tmp, fps, use_videos=use_videos, robot_type=tmap.robot_type) as sink,
         _progress(progress) as bar,
     ):
@@ -161,6 +172,8 @@ def ingest_mcap(
             if bar is not None:
                 bar.update(job, advance=n)
 
+        tally: ActivityTally | None = None
+        pairing = None
         for path in files:
             if bar is not None:
                 bar.update(job, description=path.name)
@@ -210,6 +223,12 @@ def ingest_mcap(
                         raise
                     report.episodes.append(_rejected(path.name, exc, ep.segment))
                     continue
+                if tally is None:
+                    pairing = _pair_by_name(ep.action_names, ep.state_names)
+                    report.unpaired = pairing is None
+                    tally = ActivityTally(pairing.names if pairing else [])
+                if pairing is not None:
+                    tally.add(*pairing.select(ep.action, ep.state))
                 report.episodes.append(
                     EpisodeEntry(
                         source=path.name,
@@ -228,6 +247,7 @@ def ingest_mcap(
                 kind=E.EMPTY_EPISODE,
                 file=files[0] if len(files) == 1 else None,
             )
+        report.inactive_channels = tally.inactive() if tally is not None else []
         report.seconds = time.perf_counter() - started
         meta = {
             "source_kind": "mcap",

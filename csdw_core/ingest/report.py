@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from rich.console import Console
 from rich.table import Table
@@ -53,6 +55,57 @@ class EpisodeEntry(BaseModel):
     """Time of the problem, seconds since the recording's first message."""
 
 
+class InactiveChannel(BaseModel):
+    """A channel CSDW cannot score: its command or state never moves, or the state is the command."""
+
+    model_config = ConfigDict(use_attribute_docstrings=True)
+
+    name: str
+    """Channel (command coordinate) name."""
+    reasons: list[Literal["constant_command", "constant_state", "command_equals_state"]]
+    """Why: the command is constant, the state is constant, or the state equals the command on every frame."""
+
+
+class ActivityTally:
+    """Running per-channel activity over the kept episodes (bounded memory: ``(J,)`` arrays).
+
+    Args:
+        names: ``(J,)`` channel names.
+    """
+
+    def __init__(self, names: Sequence[str]) -> None:
+        j = len(names)
+        self.names = list(names)
+        self.lo_u, self.hi_u = np.full(j, np.inf), np.full(j, -np.inf)
+        self.lo_s, self.hi_s = np.full(j, np.inf), np.full(j, -np.inf)
+        self.differs = np.zeros(j, dtype=bool)
+
+    def add(self, command: np.ndarray, state: np.ndarray) -> None:
+        """Fold in one episode's paired ``(T, J)`` command and state."""
+        if len(command) == 0:
+            return
+        self.lo_u = np.minimum(self.lo_u, command.min(axis=0))
+        self.hi_u = np.maximum(self.hi_u, command.max(axis=0))
+        self.lo_s = np.minimum(self.lo_s, state.min(axis=0))
+        self.hi_s = np.maximum(self.hi_s, state.max(axis=0))
+        self.differs |= (command != state).any(axis=0)
+
+    def inactive(self) -> list[InactiveChannel]:
+        """The channels with at least one reason to be inactive, in channel order."""
+        out = []
+        for j, name in enumerate(self.names):
+            reasons = []
+            if self.hi_u[j] <= self.lo_u[j]:
+                reasons.append("constant_command")
+            if self.hi_s[j] <= self.lo_s[j]:
+                reasons.append("constant_state")
+            if not self.differs[j]:
+                reasons.append("command_equals_state")
+            if reasons:
+                out.append(InactiveChannel(name=name, reasons=reasons))
+        return out
+
+
 class IngestReport(BaseModel):
     """Outcome of one ingest: sources, episodes kept and rejected (``meta/csdw_ingest.json``)."""
 
@@ -68,6 +121,12 @@ class IngestReport(BaseModel):
     """Every source file, with its SHA-256."""
     episodes: list[EpisodeEntry] = Field(default_factory=list)
     """Every source episode, kept or rejected."""
+    inactive_channels: list[InactiveChannel] = Field(default_factory=list)
+    """Paired channels whose command is constant, whose state is constant, or whose state equals the command on every frame of the kept episodes (calibration will find them inactive)."""
+    unpaired: bool = False
+    """True when commands and states could not be paired by name at ingest (no inactivity check was possible; give a channel map to calibrate)."""
+    dropped_features: list[str] = Field(default_factory=list)
+    """Source features not copied into the output (cameras of ``csdw ingest lerobot``)."""
     num_messages: int = Field(default=0, ge=0)
     """Messages of mapped topics decoded (MCAP)."""
     seconds: float = Field(default=0.0, ge=0)
@@ -100,6 +159,21 @@ class IngestReport(BaseModel):
                 "" if e.reason is None else f"{e.kind}: {e.reason}",
             )
         return t
+
+    def notes(self) -> list[str]:
+        """One line per finding the user should read (inactive channels, dropped features)."""
+        out = []
+        if self.inactive_channels:
+            listed = ", ".join(f"{c.name} ({'/'.join(c.reasons)})" for c in self.inactive_channels)
+            out.append(
+                f"{len(self.inactive_channels)} inactive channel(s), calibration cannot use them: "
+                + listed
+            )
+        if self.unpaired:
+            out.append("commands and states have different names: pass a channel map to calibrate")
+        if self.dropped_features:
+            out.append(f"not copied (numeric features only): {', '.join(self.dropped_features)}")
+        return out
 
     def print(self, console: Console | None = None) -> None:
         """Print the table (to stderr unless a console is given)."""

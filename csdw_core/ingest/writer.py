@@ -4,7 +4,7 @@ The dataset-port pattern of LeRobot (``examples/port_datasets``): a features
 dict, then ``LeRobotDataset.create`` / ``add_frame`` / ``save_episode`` /
 ``finalize``. The features are fixed by the first episode; a later episode with
 other shapes or names is rejected (``shape_mismatch``). The caller writes into
-a temporary root given by :func:`csdw_core.io.atomic.atomic_dir`, so a failed
+a temporary root given by :func:`csdw_core.ingest.staging.ingest_output`, so a failed
 ingest leaves nothing behind.
 
 ``meta/csdw_ingest.json`` records the source files (name, SHA-256), the topic map
@@ -81,7 +81,7 @@ class DatasetSink:
     """Lazily created LeRobot dataset: features come from the first episode written.
 
     Args:
-        root: the (not yet existing) dataset root, normally ``atomic_dir``'s temp path.
+        root: the (not yet existing) dataset root, normally ``ingest_output``'s temp path.
         fps: frames per second of the grid.
         use_videos: store cameras as MP4 videos (else PNG images).
         robot_type: stored in ``info.json``.
@@ -110,7 +110,7 @@ class DatasetSink:
         """Close lerobot's writer after a failure, so nothing writes into the root afterwards.
 
         (lerobot's writer finalizes itself when garbage-collected, which would
-        recreate files in a root ``atomic_dir`` has already removed.)
+        recreate files in a root ``ingest_output`` has already removed.)
         """
         ds, self.dataset = self.dataset, None
         if ds is None:
@@ -195,8 +195,11 @@ class DatasetSink:
             with _no_image_embedding(self.features):
                 ds.save_episode(parallel_encoding=False)
         except BaseException:
-            if ds.has_pending_frames():
-                ds.clear_episode_buffer()
+            # lerobot's buffer cleanup can fail after a failed write (after ENOSPC it
+            # raises KeyError('size')); that must not replace the error being raised.
+            with contextlib.suppress(Exception):
+                if ds.has_pending_frames():
+                    ds.clear_episode_buffer()
             raise
         index = self.num_episodes
         self.num_episodes += 1

@@ -39,6 +39,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
+import pydantic
 
 from csdw_core.channels import ChannelMap, PairedChannels, pair_channels
 from csdw_core.constants import ACTION, EPISODE_INDEX, FRAME_INDEX, INDEX, OBS_STATE, TIMESTAMP
@@ -547,6 +548,65 @@ def _load_channel_map(channel_map: ChannelMap | str | Path | None) -> ChannelMap
     return ChannelMap.load(channel_map)
 
 
+INGEST_META_FILE = "meta/csdw_ingest.json"
+"""Where ``csdw ingest`` records its sources and the channel map it was given."""
+
+
+def saved_channel_map(root: str | Path) -> ChannelMap | None:
+    """The channel map ``csdw ingest lerobot --channel-map`` saved in ``meta/csdw_ingest.json``.
+
+    Returns None when the dataset has no ingest metadata or none was given.
+
+    Raises:
+        ChannelMapError: the saved map is malformed (names the file and field).
+    """
+    path = Path(root) / INGEST_META_FILE
+    if not path.is_file():
+        return None
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ChannelMapError(f"cannot read {path.name}: {exc}", file=path) from exc
+    raw = meta.get("channel_map") if isinstance(meta, dict) else None
+    if raw is None:
+        return None
+    try:
+        return ChannelMap.model_validate(raw)
+    except pydantic.ValidationError as exc:
+        from csdw_core.io.configs import validation_error
+
+        err = validation_error(exc, file=path)
+        raise ChannelMapError(
+            f"invalid saved channel map: {err.message}", file=path, field=f"channel_map.{err.field}"
+        ) from exc
+
+
+def _check_no_conflict(
+    explicit: PairedChannels, saved: PairedChannels, *, file: str | Path | None, saved_file: Path
+) -> None:
+    """Refuse an explicit map that pairs a coordinate differently from the saved one."""
+    by_cmd = dict(zip(saved.command_index.tolist(), saved.state_index.tolist(), strict=True))
+    by_state = {v: k for k, v in by_cmd.items()}
+    for name, c, st in zip(
+        explicit.names, explicit.command_index.tolist(), explicit.state_index.tolist(), strict=True
+    ):
+        if c in by_cmd and by_cmd[c] != st:
+            theirs = (
+                f"command {explicit.command_names[c]!r} with state {saved.state_names[by_cmd[c]]!r}"
+            )
+        elif st in by_state and by_state[st] != c:
+            theirs = f"state {explicit.state_names[st]!r} with command {saved.command_names[by_state[st]]!r}"
+        else:
+            continue
+        raise ChannelMapError(
+            f"channel {name!r} pairs command {explicit.command_names[c]!r} with state "
+            f"{explicit.state_names[st]!r}, but the map saved at ingest ({saved_file}) pairs "
+            f"{theirs}; drop --channel-map to use the saved map, or re-ingest with the new one",
+            file=file,
+            field="channel_map",
+        )
+
+
 def paired_episodes(
     root: str | Path,
     channel_map: ChannelMap | str | Path | None = None,
@@ -557,6 +617,11 @@ def paired_episodes(
     min_frames: int = 2,
 ) -> tuple[PairedChannels, Callable[[], Iterator[Episode]]]:
     """Pair a dataset's command and state channels and stream its episodes.
+
+    Without ``channel_map``, the map saved by ``csdw ingest lerobot --channel-map``
+    in ``meta/csdw_ingest.json`` is used (else identical names pair). An explicit
+    map wins over the saved one unless it pairs a coordinate differently
+    (``ChannelMapError``).
 
     Returns:
         ``(channels, source)``: the pairing and a zero-argument callable that
@@ -575,13 +640,21 @@ def paired_episodes(
     _check_keys(info, [command_key, state_key])
     cmap = _load_channel_map(channel_map)
     map_file = channel_map if isinstance(channel_map, str | Path) else None
+    saved = saved_channel_map(info.root)
+    saved_file = info.root / INGEST_META_FILE
+    names = (info.names[command_key], info.names[state_key])
     try:
-        channels = pair_channels(
-            info.names[command_key],
-            info.names[state_key],
-            cmap,
-            file=map_file or info.info_file,
-        )
+        if cmap is None and saved is not None:
+            channels = pair_channels(*names, saved, file=saved_file)
+        else:
+            channels = pair_channels(*names, cmap, file=map_file or info.info_file)
+            if cmap is not None and saved is not None:
+                _check_no_conflict(
+                    channels,
+                    pair_channels(*names, saved, file=saved_file),
+                    file=map_file,
+                    saved_file=saved_file,
+                )
     except ChannelMapError as exc:
         if exc.field == "names":
             exc.field = f"{command_key}/{state_key} names"

@@ -124,6 +124,6 @@ def test_direct_v3_reader_matches_lerobots_metadata(dataset):
     eps = meta.episodes.to_dict()
     assert info.episode_lengths == dict(zip(eps["episode_index"], eps["length"], strict=True))
     assert info.tasks == {int(r.task_index): str(t) for t, r in meta.tasks.iterrows()}
-    ch, src = paired_episodes(dataset)
+    _, src = paired_episodes(dataset)
     assert [e.episode_index for e in src()] == [0, 1]
     assert len(list(iter_episode_frames(info, ["action"]))) == 2
