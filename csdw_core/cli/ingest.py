@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
 
@@ -18,7 +18,7 @@ ingest_app = typer.Typer(
 app.add_typer(ingest_app, name="ingest")
 
 
-class CameraPolicy(str, Enum):
+class CameraPolicy(StrEnum):
     """What ``csdw ingest lerobot`` does with the source's camera features."""
 
     drop = "drop"

@@ -31,6 +31,7 @@ import os
 import shutil
 import signal
 import socket
+import sys
 import tempfile
 import threading
 from collections.abc import Iterator
@@ -159,9 +160,13 @@ def ingest_output(out: str | Path, *, overwrite: bool = False) -> Iterator[Path]
     except OSError as exc:
         raise IngestError(f"cannot prepare {out}: {exc}", file=out, field="--out") from exc
     _check_target(out, overwrite)
+    if removed:
+        print(
+            f"note: removed {len(removed)} staging director{'y' if len(removed) == 1 else 'ies'} "
+            f"of dead ingests beside {out}",
+            file=sys.stderr,
+        )
     if unknown:
-        import sys
-
         listed = ", ".join(str(p) for p in unknown)
         print(
             f"note: staging directories of an unknown or older ingest remain beside {out}: "
