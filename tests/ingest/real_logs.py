@@ -98,7 +98,7 @@ def zero_log(path: Path, n: int = 90) -> Path:
     """Command and state all zero on every channel."""
     t = T0_NS + (np.arange(n, dtype=np.int64) * NS) // FPS
     z = np.zeros((n, 3))
-    names = ["a", "b", "c"]
+    names = ["arm_shoulder", "arm_elbow", "arm_wrist"]  # as ingest_helpers.lag_map
     return write_synthetic_mcap(
         path,
         [SynthStream("/cmd", "joint", t, z, names), SynthStream("/state", "joint", t, z, names)],
