@@ -19,9 +19,6 @@ import time
 from pathlib import Path
 from typing import Literal
 
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
 from csdw_core.channels import ChannelMap, pair_channels
 from csdw_core.constants import (
     ACTION,
@@ -37,6 +34,7 @@ from csdw_core.ingest.report import ActivityTally, EpisodeEntry, IngestReport, S
 from csdw_core.ingest.staging import ingest_output
 from csdw_core.ingest.writer import DatasetSink, iter_frames, vector_feature
 from csdw_core.io.lerobot_io import iter_episode_frames, read_info
+from csdw_core.progress import progress_bar
 
 _SKIP = {INDEX, FRAME_INDEX, EPISODE_INDEX, TIMESTAMP, "task_index"}
 
@@ -140,19 +138,15 @@ def ingest_lerobot(
     if OBS_ENV_STATE in features:
         features[OBS_ENV_STATE]["names"] = info.names[OBS_ENV_STATE]
 
-    console = Console(stderr=True)
-    bar = Progress(
-        TextColumn("[bold]ingest[/] {task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=console,
-        disable=not progress,
-    )
     keys = [command_key, state_key, *extra_keys]
     task_keys = ["task_index"] if "task_index" in info.features else []
-    with ingest_output(out, overwrite=overwrite) as tmp, DatasetSink(tmp, fps) as sink, bar:
-        job = bar.add_task(Path(src_root).name, total=info.num_episodes)
+    with (
+        ingest_output(out, overwrite=overwrite) as tmp,
+        DatasetSink(tmp, fps) as sink,
+        progress_bar(
+            f"ingest {Path(src_root).name}, episodes", info.num_episodes, enabled=progress
+        ) as bar,
+    ):
         tally = ActivityTally(channels.names)
         for ep, arrays in iter_episode_frames(info, keys + task_keys):
             tally.add(*channels.select(arrays[command_key], arrays[state_key]))
@@ -180,7 +174,7 @@ def ingest_lerobot(
                     task=task,
                 )
             )
-            bar.update(job, advance=1)
+            bar(1)
         report.inactive_channels = tally.inactive()
         report.seconds = time.perf_counter() - started
         meta = {

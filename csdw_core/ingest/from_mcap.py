@@ -2,14 +2,10 @@
 
 from __future__ import annotations
 
-import contextlib
 import glob
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from pathlib import Path
-
-from rich.console import Console
-from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
 
 from csdw_core.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from csdw_core.errors import IngestError
@@ -21,6 +17,7 @@ from csdw_core.ingest.report import ActivityTally, EpisodeEntry, IngestReport, S
 from csdw_core.ingest.staging import ingest_output
 from csdw_core.ingest.topic_map import TopicMap, load_topic_map
 from csdw_core.ingest.writer import DatasetSink, episode_features, iter_frames
+from csdw_core.progress import progress_bar
 
 DEFAULT_TASK = "teleoperated demonstration"
 
@@ -98,23 +95,6 @@ def _pair_by_name(action_names: list[str], state_names: list[str]):
         return None
 
 
-@contextlib.contextmanager
-def _progress(enabled: bool) -> Iterator[Progress | None]:
-    if not enabled:
-        yield None
-        return
-    bar = Progress(
-        TextColumn("[bold]ingest[/] {task.description}"),
-        BarColumn(),
-        DownloadColumn(),
-        TimeRemainingColumn(),
-        console=Console(stderr=True),
-        transient=False,
-    )
-    with bar:
-        yield bar
-
-
 def ingest_mcap(
     inputs: Iterable[str | Path],
     topic_map: TopicMap | str | Path,
@@ -164,19 +144,18 @@ def ingest_mcap(
     with (
         ingest_output(out, overwrite=overwrite) as tmp,
         DatasetSink(tmp, fps, use_videos=use_videos, robot_type=tmap.robot_type) as sink,
-        _progress(progress) as bar,
+        progress_bar(f"ingest {len(files)} file(s), bytes", total, enabled=progress) as bar,
     ):
-        job = bar.add_task(f"{len(files)} files", total=total) if bar is not None else None
+        done = [0]
 
         def advance(n: int) -> None:
-            if bar is not None:
-                bar.update(job, advance=n)
+            done[0] += n
+            bar(n)
 
         tally: ActivityTally | None = None
         pairing = None
-        for path in files:
-            if bar is not None:
-                bar.update(job, description=path.name)
+        for k, path in enumerate(files):
+            bar(0, status=path.name)
             done_before = path.stat().st_size
             try:
                 rec = read_recording(path, tmap, on_bytes=advance)
@@ -196,10 +175,9 @@ def ingest_mcap(
                 report.episodes.append(_rejected(path.name, exc))
                 continue
             finally:
-                if bar is not None:
-                    bar.update(
-                        job, completed=sum(f.stat().st_size for f in files[: files.index(path) + 1])
-                    )
+                upto = sum(f.stat().st_size for f in files[: k + 1])
+                if upto > done[0]:  # a rejected file's unread bytes
+                    advance(upto - done[0])
             ep_task = _task_of(rec.metadata, task)
             for ep in episodes:
                 feats = _features(ep, rec.images, tmap, use_videos)
