@@ -12,12 +12,13 @@ import sys
 from csdw_core.cli import (
     core,  # calibrate, score, plot-episode
     ingest,  # ingest mcap, ingest lerobot
+    inspect,  # inspect
     sim,  # simulate
     train,  # train, evaluate
 )
 from csdw_core.cli.app import app, run_app
 
-COMMAND_MODULES = (core, ingest, sim, train)
+COMMAND_MODULES = (core, ingest, inspect, sim, train)
 """Modules whose import registered their commands on ``app``."""
 
 

@@ -55,11 +55,21 @@ def mcap_cmd(
         list[str], typer.Argument(help="MCAP files, directories (their *.mcap) or globs.")
     ],
     topic_map: Annotated[
-        Path,
-        typer.Option("--map", help="Topic map (YAML/JSON), e.g. the topics.yaml of csdw simulate."),
-    ],
-    out: OutOpt,
-    fps: Annotated[int, typer.Option("--fps", help="Frame rate of the output grid (frames/s).")],
+        Path | None,
+        typer.Option(
+            "--map",
+            help="Topic map (YAML/JSON), e.g. the topics.yaml of csdw simulate "
+            "(required unless --suggest-map).",
+        ),
+    ] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Root of the LeRobot v3 dataset to create (required)."),
+    ] = None,
+    fps: Annotated[
+        int | None,
+        typer.Option("--fps", help="Frame rate of the output grid (frames/s; required)."),
+    ] = None,
     task: Annotated[
         str | None,
         typer.Option(
@@ -78,15 +88,38 @@ def mcap_cmd(
         bool, typer.Option("--videos/--images", help="Store cameras as MP4 videos or PNG images.")
     ] = False,
     report_path: ReportOpt = None,
+    suggest_map: Annotated[
+        bool,
+        typer.Option(
+            "--suggest-map",
+            help="Print a drafted topic map (YAML, guesses as comments) for these logs and exit; "
+            "nothing is ingested.",
+        ),
+    ] = False,
 ) -> None:
     """MCAP recordings (ROS 2 CDR, JSON, protobuf) -> a LeRobot v3 dataset; one file, one episode."""
+    from csdw_core.errors import ConfigError
+    from csdw_core.ingest.from_mcap import resolve_inputs
+
+    if suggest_map:
+        import sys
+
+        from csdw_core.ingest.inspect import render_topic_map, suggest_topic_map, summarize_mcap
+
+        files = resolve_inputs(inputs)
+        mapping, notes = suggest_topic_map([summarize_mcap(f) for f in files[:3]])
+        sys.stdout.write(render_topic_map(mapping, notes, files[:3]))
+        return
+    for name, value in (("--map", topic_map), ("--out", out), ("--fps", fps)):
+        if value is None:
+            raise ConfigError(f"missing option {name} (draft a map with --suggest-map)", field=name)
     from csdw_core.ingest import ingest_mcap
 
     report = ingest_mcap(
         inputs,
-        topic_map,
-        out,
-        fps,
+        topic_map,  # type: ignore[arg-type]
+        out,  # type: ignore[arg-type]
+        fps,  # type: ignore[arg-type]
         task=task,
         skip_bad=skip_bad,
         overwrite=overwrite,
