@@ -127,3 +127,25 @@ def test_direct_v3_reader_matches_lerobots_metadata(dataset):
     _, src = paired_episodes(dataset)
     assert [e.episode_index for e in src()] == [0, 1]
     assert len(list(iter_episode_frames(info, ["action"]))) == 2
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--help"],
+        ["ingest", "mcap", "x.mcap", "--map", "m.yaml", "--fps", "30"],
+        ["ingest", "lerobot", "/nonexistent", "--out", "/tmp/never"],
+        ["calibrate", "/nonexistent", "--out", "/tmp/never.json"],
+    ],
+)
+def test_help_and_argument_errors_import_neither_lerobot_nor_torch(argv):
+    code = (
+        "import sys\n"
+        "from csdw_core.cli import run_app\n"
+        f"rc = run_app({argv!r})\n"
+        "bad = sorted({m.split('.')[0] for m in sys.modules} & {'lerobot', 'torch'})\n"
+        "print('RC', rc, 'IMPORTED', bad)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert "IMPORTED []" in out.stdout, out.stdout + out.stderr
+    assert "RC 0" in out.stdout if argv == ["--help"] else "RC 0" not in out.stdout
