@@ -40,7 +40,7 @@ _SCRIPT = """
 import sys
 sys.path.insert(0, {tests!r})
 from synth import teleop_topic_map
-from csdw_core.ingest import ingest_mcap
+from csdw_core.ingest import TopicMap, ingest_mcap
 ingest_mcap({logs!r}, TopicMap.model_validate(teleop_topic_map()), {out!r}, 30, progress=False)
 """
 
