@@ -177,9 +177,10 @@ class TopicMap(BaseModel):
     def _consistent(self) -> TopicMap:
         for group in ("command", "state"):
             specs = getattr(self, group)
-            topics = [s.topic for s in specs]
-            if len(set(topics)) != len(topics):
-                raise ValueError(f"{group}: a topic is listed twice ({topics})")
+            reads = [(s.topic, s.field) for s in specs]
+            if len(set(reads)) != len(reads):
+                dupes = sorted({r for r in reads if reads.count(r) > 1})
+                raise ValueError(f"{group}: the same topic and field are listed twice {dupes}")
             names = [j for s in specs for j in (s.joints or [])]
             dupes = sorted({j for j in names if names.count(j) > 1})
             if dupes:

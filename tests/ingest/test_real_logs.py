@@ -175,3 +175,16 @@ def test_implausible_header_stamps_name_file_topic_and_message(tmp_path, stamp, 
     msg = str(err.value)
     assert err.value.kind == E.BAD_STAMP and what in msg and "message 5:" in msg
     assert str(path) in msg and "/state" in msg
+
+
+def test_two_command_entries_may_read_two_fields_of_one_topic(tmp_path):
+    path, u = shared_topic_log(tmp_path / "frame.mcap")
+    tmap = shared_topic_map()
+    tmap["command"] = [
+        {"topic": "/robot/frame", "field": "action", "names_field": "name", "joints": ["a", "b"]},
+        {"topic": "/robot/frame", "field": "observation_state"},
+    ]
+    rec = read_recording(path, TopicMap.model_validate(tmap))
+    np.testing.assert_array_equal(rec.command[0].values, u[:, :2])
+    np.testing.assert_array_equal(rec.command[1].values, rec.state[0].values)
+    assert not np.array_equal(rec.command[0].values, rec.command[1].values[:, :2])
