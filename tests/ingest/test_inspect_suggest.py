@@ -117,3 +117,47 @@ def test_missing_out_without_suggest_is_exit_2(tmp_path, capsys):
     path, _ = shared_topic_log(tmp_path / "frame.mcap")
     assert run_app(["ingest", "mcap", str(path), "--map", "x.yaml", "--fps", "30"]) == 2
     assert "--out" in capsys.readouterr().err
+
+
+def test_controller_state_reference_and_feedback_become_command_and_state(tmp_path):
+    """A control_msgs/JointTrajectoryControllerState (JSON): reference is the command,
+    feedback the measured state, paired by joint_names."""
+    import json
+
+    from mcap.writer import Writer
+
+    from csdw_core.ingest.inspect import suggest_topic_map, summarize_mcap
+
+    path = tmp_path / "ctrl.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema(
+            "control_msgs/msg/JointTrajectoryControllerState", "jsonschema", b"{}"
+        )
+        ch = w.register_channel("/arm_controller/controller_state", "json", sid)
+        for i in range(30):
+            t = 1_700_000_000 * NS + i * NS // FPS
+            msg = {
+                "header": {"stamp": {"sec": t // NS, "nanosec": t % NS}},
+                "joint_names": ["j2", "j1"],
+                "reference": {"positions": [0.1 * i, -0.1 * i]},
+                "feedback": {"positions": [0.1 * (i - 1), -0.1 * (i - 1)]},
+            }
+            w.add_message(ch, log_time=t, publish_time=t, data=json.dumps(msg).encode())
+        w.finish()
+    mapping, notes = suggest_topic_map([summarize_mcap(path)])
+    assert mapping["command"][0]["field"] == "reference.positions"
+    assert mapping["state"][0]["field"] == "feedback.positions"
+    assert mapping["command"][0]["joints"] == ["j1", "j2"]
+    assert mapping["command"][0]["names_field"] == "joint_names"
+    assert mapping["time_source"] == "header_stamp"
+    assert any("reference.positions is the command" in n for n in notes)
+    from csdw_core.ingest import TopicMap, ingest_mcap
+
+    ingest_mcap([path], TopicMap.model_validate(mapping), tmp_path / "ds", FPS, progress=False)
+    data = read_dataset(tmp_path / "ds")
+    action, state = np.stack(data[ACTION]), np.stack(data[OBS_STATE])
+    i = np.arange(len(action))
+    np.testing.assert_allclose(action, np.stack([-0.1 * i, 0.1 * i], axis=1), atol=1e-6)
+    np.testing.assert_allclose(state[1:], action[:-1], atol=1e-6)
