@@ -48,7 +48,7 @@ ingest_mcap({logs!r}, TopicMap.model_validate(teleop_topic_map()), {out!r}, 30, 
 def _start_ingest(tmp_path: Path) -> tuple[subprocess.Popen, Path]:
     logs = tmp_path / "logs"
     logs.mkdir()
-    for i in range(6):
+    for i in range(10):
         write_synthetic_mcap(logs / f"ep{i}.mcap", teleop_streams(8.0, seed=i))
     out = tmp_path / "ds"
     code = _SCRIPT.format(tests=str(Path(__file__).parent), logs=[str(logs)], out=str(out))
@@ -56,7 +56,8 @@ def _start_ingest(tmp_path: Path) -> tuple[subprocess.Popen, Path]:
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
         dirs = S.staging_dirs(out)
-        if dirs and any((d / "ds" / "data").exists() for d in dirs):
+        # lerobot's create() has written meta/info.json: the episodes are being written
+        if dirs and any((d / "ds" / "meta" / "info.json").exists() for d in dirs):
             return proc, out
         time.sleep(0.05)
     proc.kill()
