@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
 
@@ -15,6 +16,14 @@ ingest_app = typer.Typer(
     no_args_is_help=True,
 )
 app.add_typer(ingest_app, name="ingest")
+
+
+class CameraPolicy(StrEnum):
+    """What ``csdw ingest lerobot`` does with the source's camera features."""
+
+    drop = "drop"
+    refuse = "refuse"
+
 
 OutOpt = Annotated[Path, typer.Option("--out", help="Root of the LeRobot v3 dataset to create.")]
 OverwriteOpt = Annotated[
@@ -36,6 +45,8 @@ def _finish(report, report_path: Path | None, overwrite: bool) -> None:
         f"wrote {report.output}: {len(report.kept)} episode(s) kept, "
         f"{len(report.rejected)} rejected"
     )
+    for note in report.notes():
+        console.print(f"note: {note}", markup=False)
 
 
 @ingest_app.command("mcap")
@@ -44,11 +55,21 @@ def mcap_cmd(
         list[str], typer.Argument(help="MCAP files, directories (their *.mcap) or globs.")
     ],
     topic_map: Annotated[
-        Path,
-        typer.Option("--map", help="Topic map (YAML/JSON), e.g. the topics.yaml of csdw simulate."),
-    ],
-    out: OutOpt,
-    fps: Annotated[int, typer.Option("--fps", help="Frame rate of the output grid (frames/s).")],
+        Path | None,
+        typer.Option(
+            "--map",
+            help="Topic map (YAML/JSON), e.g. the topics.yaml of csdw simulate "
+            "(required unless --suggest-map).",
+        ),
+    ] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Root of the LeRobot v3 dataset to create (required)."),
+    ] = None,
+    fps: Annotated[
+        int | None,
+        typer.Option("--fps", help="Frame rate of the output grid (frames/s; required)."),
+    ] = None,
     task: Annotated[
         str | None,
         typer.Option(
@@ -67,15 +88,38 @@ def mcap_cmd(
         bool, typer.Option("--videos/--images", help="Store cameras as MP4 videos or PNG images.")
     ] = False,
     report_path: ReportOpt = None,
+    suggest_map: Annotated[
+        bool,
+        typer.Option(
+            "--suggest-map",
+            help="Print a drafted topic map (YAML, guesses as comments) for these logs and exit; "
+            "nothing is ingested.",
+        ),
+    ] = False,
 ) -> None:
     """MCAP recordings (ROS 2 CDR, JSON, protobuf) -> a LeRobot v3 dataset; one file, one episode."""
+    from csdw_core.errors import ConfigError
+    from csdw_core.ingest.from_mcap import resolve_inputs
+
+    if suggest_map:
+        import sys
+
+        from csdw_core.ingest.inspect import render_topic_map, suggest_topic_map, summarize_mcap
+
+        files = resolve_inputs(inputs)
+        mapping, notes = suggest_topic_map([summarize_mcap(f) for f in files[:3]])
+        sys.stdout.write(render_topic_map(mapping, notes, files[:3]))
+        return
+    for name, value in (("--map", topic_map), ("--out", out), ("--fps", fps)):
+        if value is None:
+            raise ConfigError(f"missing option {name} (draft a map with --suggest-map)", field=name)
     from csdw_core.ingest import ingest_mcap
 
     report = ingest_mcap(
         inputs,
-        topic_map,
-        out,
-        fps,
+        topic_map,  # type: ignore[arg-type]
+        out,  # type: ignore[arg-type]
+        fps,  # type: ignore[arg-type]
         task=task,
         skip_bad=skip_bad,
         overwrite=overwrite,
@@ -106,6 +150,14 @@ def lerobot_cmd(
     ] = None,
     overwrite: OverwriteOpt = False,
     report_path: ReportOpt = None,
+    cameras: Annotated[
+        CameraPolicy,
+        typer.Option(
+            "--cameras",
+            help="Camera (image/video) features are not copied: 'drop' ingests without them "
+            "(listed in the report and printed), 'refuse' makes them an error.",
+        ),
+    ] = CameraPolicy.drop,
 ) -> None:
     """A leader/follower LeRobot dataset -> a LeRobot v3 dataset keeping commands and states."""
     from csdw_core.ingest import ingest_lerobot
@@ -118,5 +170,6 @@ def lerobot_cmd(
         channel_map=channel_map,
         overwrite=overwrite,
         progress=True,
+        cameras=cameras.value,
     )
     _finish(report, report_path, overwrite)

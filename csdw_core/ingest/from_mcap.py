@@ -2,14 +2,10 @@
 
 from __future__ import annotations
 
-import contextlib
 import glob
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 from pathlib import Path
-
-from rich.console import Console
-from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeRemainingColumn
 
 from csdw_core.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from csdw_core.errors import IngestError
@@ -17,10 +13,11 @@ from csdw_core.ingest import errors as E
 from csdw_core.ingest.align import AlignedEpisode, build_episodes
 from csdw_core.ingest.errors import McapIngestError
 from csdw_core.ingest.mcap_source import iter_frame_images, read_recording
-from csdw_core.ingest.report import EpisodeEntry, IngestReport, SourceFile
+from csdw_core.ingest.report import ActivityTally, EpisodeEntry, IngestReport, SourceFile
+from csdw_core.ingest.staging import ingest_output
 from csdw_core.ingest.topic_map import TopicMap, load_topic_map
 from csdw_core.ingest.writer import DatasetSink, episode_features, iter_frames
-from csdw_core.io.atomic import atomic_dir
+from csdw_core.progress import progress_bar
 
 DEFAULT_TASK = "teleoperated demonstration"
 
@@ -91,21 +88,15 @@ def _rejected(src: str, exc: IngestError, segment: int = 0) -> EpisodeEntry:
     )
 
 
-@contextlib.contextmanager
-def _progress(enabled: bool) -> Iterator[Progress | None]:
-    if not enabled:
-        yield None
-        return
-    bar = Progress(
-        TextColumn("[bold]ingest[/] {task.description}"),
-        BarColumn(),
-        DownloadColumn(),
-        TimeRemainingColumn(),
-        console=Console(stderr=True),
-        transient=False,
-    )
-    with bar:
-        yield bar
+def _pair_by_name(action_names: list[str], state_names: list[str]):
+    """The command/state pairing by identical names, or None when the names differ."""
+    from csdw_core.channels import pair_channels
+    from csdw_core.errors import ChannelMapError
+
+    try:
+        return pair_channels(action_names, state_names)
+    except ChannelMapError:
+        return None
 
 
 def ingest_mcap(
@@ -155,19 +146,20 @@ def ingest_mcap(
     report = IngestReport(source_kind="mcap", output=str(out), fps=fps)
     total = sum(f.stat().st_size for f in files)
     with (
-        atomic_dir(out, overwrite=overwrite) as tmp,
+        ingest_output(out, overwrite=overwrite) as tmp,
         DatasetSink(tmp, fps, use_videos=use_videos, robot_type=tmap.robot_type) as sink,
-        _progress(progress) as bar,
+        progress_bar(f"ingest {len(files)} file(s), bytes", total, enabled=progress) as bar,
     ):
-        job = bar.add_task(f"{len(files)} files", total=total) if bar is not None else None
+        done = [0]
 
         def advance(n: int) -> None:
-            if bar is not None:
-                bar.update(job, advance=n)
+            done[0] += n
+            bar(n)
 
-        for path in files:
-            if bar is not None:
-                bar.update(job, description=path.name)
+        tally: ActivityTally | None = None
+        pairing = None
+        for k, path in enumerate(files):
+            bar(0, status=path.name)
             done_before = path.stat().st_size
             try:
                 rec = read_recording(path, tmap, on_bytes=advance)
@@ -187,10 +179,9 @@ def ingest_mcap(
                 report.episodes.append(_rejected(path.name, exc))
                 continue
             finally:
-                if bar is not None:
-                    bar.update(
-                        job, completed=sum(f.stat().st_size for f in files[: files.index(path) + 1])
-                    )
+                upto = sum(f.stat().st_size for f in files[: k + 1])
+                if upto > done[0]:  # a rejected file's unread bytes
+                    advance(upto - done[0])
             ep_task = _task_of(rec.metadata, task)
             for ep in episodes:
                 feats = _features(ep, rec.images, tmap, use_videos)
@@ -214,6 +205,12 @@ def ingest_mcap(
                         raise
                     report.episodes.append(_rejected(path.name, exc, ep.segment))
                     continue
+                if tally is None:
+                    pairing = _pair_by_name(ep.action_names, ep.state_names)
+                    report.unpaired = pairing is None
+                    tally = ActivityTally(pairing.names if pairing else [])
+                if pairing is not None:
+                    tally.add(*pairing.select(ep.action, ep.state))
                 report.episodes.append(
                     EpisodeEntry(
                         source=path.name,
@@ -232,6 +229,7 @@ def ingest_mcap(
                 kind=E.EMPTY_EPISODE,
                 file=files[0] if len(files) == 1 else None,
             )
+        report.inactive_channels = tally.inactive() if tally is not None else []
         report.seconds = time.perf_counter() - started
         meta = {
             "source_kind": "mcap",
