@@ -26,7 +26,7 @@ import numpy as np
 import pydantic
 from pydantic import BaseModel, ConfigDict
 
-from csdw_core.errors import ChannelMapError, ConfigError
+from csdw_core.errors import ChannelMapError
 
 ARMS = ("left", "right")
 """Name prefixes that name an arm; any other channel belongs to the arm ``"arm"``."""
@@ -94,18 +94,6 @@ class ChannelMap(BaseModel):
                 raise ValueError(f"channel name {spec.name!r} appears more than once")
             seen.add(spec.name)
         return v
-
-    @classmethod
-    def load(cls, path: str | Path) -> ChannelMap:
-        """Read a channel map from a YAML or JSON file (errors name the file and field)."""
-        from csdw_core.io.configs import load_model
-
-        try:
-            return load_model(cls, path)
-        except ConfigError as exc:
-            raise ChannelMapError(
-                f"invalid channel map: {exc.message}", file=path, field=exc.field
-            ) from exc
 
 
 @dataclass

@@ -97,10 +97,13 @@ def calibrate_cmd(
     overwrite: OverwriteOpt = False,
 ) -> None:
     """Calibrate every paired channel (ranges, polarity, response time, noise floor, rate)."""
+    from csdw_core.io.lerobot_io import read_info
+
+    _refuse_existing(out, overwrite)
+    read_info(dataset_root)  # a bad dataset root fails before the heavier imports below
     from csdw_core.cli.stage_io import run_stage_to_file
     from csdw_core.pipeline.stages import calibrate
 
-    _refuse_existing(out, overwrite)
     cfg = _config(config)
     eps = _episodes(dataset_root, episodes)
     params = calibrate.Params(
@@ -171,9 +174,21 @@ def plot_episode_cmd(
         ),
     ] = None,
     channel_map: ChannelMapOpt = None,
+    channels_filter: Annotated[
+        str | None,
+        typer.Option(
+            "--channels",
+            help="Channels to draw, comma-separated names or globs (e.g. 'left_*,right_gripper').",
+        ),
+    ] = None,
+    config: ConfigOpt = None,
     overwrite: OverwriteOpt = False,
 ) -> None:
-    """Draw one episode: command and state per channel, the stacked profiles and w_t."""
+    """Draw one episode: command and state per channel, the stacked profiles and w_t.
+
+    With --calibration the channels are drawn calibrated and a per-channel strip
+    shows which channel drives each weight bump.
+    """
     from csdw_core.io.lerobot_io import paired_episodes, read_info
     from csdw_core.io.weights_io import read_weights
     from csdw_core.plots import plot_episode
@@ -199,12 +214,16 @@ def plot_episode_cmd(
             episode=episode,
             field="frame_index",
         )
+    cfg = _config(config)
     command, state = ep.command, ep.state
+    contributions = None
     if calibration is not None:
         from csdw_core.calibration_model import calibrated_streams
         from csdw_core.io.calibration_io import load_calibration
+        from csdw_core.plots import channel_contributions
 
         calib = load_calibration(calibration)
+        contributions = channel_contributions(command, state, calib, cfg)
         command, state = calibrated_streams(command, state, calib.arrays())
     plot_episode(
         command,
@@ -217,5 +236,10 @@ def plot_episode_cmd(
         calibrated=calibration is not None,
         title=f"{dataset_root.name} - episode {episode}",
         overwrite=overwrite,
+        profile_weights=cfg.profile_weights,
+        contributions=contributions,
+        channels=None
+        if channels_filter is None
+        else [c.strip() for c in channels_filter.split(",")],
     )
     console.print(f"episode {episode} ({ep.num_frames} frames) -> {out}")

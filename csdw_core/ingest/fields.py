@@ -42,8 +42,6 @@ def field_paths(msg: Any, prefix: str = "", depth: int = 0) -> list[tuple[str, s
         entry), ``""`` for a number, ``"stamp"`` for a time (``sec``/``nanosec`` and
         the like), ``"bytes[N]"`` for a byte payload.
     """
-    from csdw_core.ingest.mcap_source import is_stamp
-
     out: list[tuple[str, str]] = []
     kids = children(msg)
     if kids is None or depth > _MAX_DEPTH:
@@ -74,3 +72,18 @@ def field_paths(msg: Any, prefix: str = "", depth: int = 0) -> list[tuple[str, s
 def describe_fields(msg: Any) -> str:
     """``"header.stamp name[6] position[6]"``: the paths of :func:`field_paths`, space-separated."""
     return " ".join(f"{p}{k if k != 'stamp' else ''}" for p, k in field_paths(msg))
+
+
+STAMP_PAIRS = (("sec", "nanosec"), ("sec", "nsec"), ("seconds", "nanos"))
+"""Field pairs of a structured time: ROS 2 ``builtin_interfaces/Time``, Foxglove, protobuf."""
+
+
+def _field_in(obj: Any, name: str) -> bool:
+    return (name in obj) if isinstance(obj, dict) else hasattr(obj, name)
+
+
+def is_stamp(obj: Any) -> bool:
+    """Whether ``obj`` is a structured stamp :func:`_stamp_ns` reads."""
+    if isinstance(obj, (int, float, str, bytes, list, tuple)):
+        return False
+    return any(_field_in(obj, a) and _field_in(obj, b) for a, b in STAMP_PAIRS)

@@ -33,6 +33,7 @@ from csdw_core.errors import DatasetError
 from csdw_core.ingest.report import ActivityTally, EpisodeEntry, IngestReport, SourceFile
 from csdw_core.ingest.staging import ingest_output
 from csdw_core.ingest.writer import DatasetSink, iter_frames, vector_feature
+from csdw_core.io.configs import load_channel_map
 from csdw_core.io.lerobot_io import iter_episode_frames, read_info
 from csdw_core.progress import progress_bar
 
@@ -85,7 +86,7 @@ def ingest_lerobot(
                 file=info.info_file,
                 field=key,
             )
-    cmap = ChannelMap.load(channel_map) if isinstance(channel_map, str | Path) else channel_map
+    cmap = load_channel_map(channel_map) if isinstance(channel_map, str | Path) else channel_map
     channels = pair_channels(
         info.names[command_key],
         info.names[state_key],

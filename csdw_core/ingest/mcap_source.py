@@ -39,6 +39,7 @@ from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 from csdw_core.ingest import errors as E
 from csdw_core.ingest.align import NS, POSE_NAMES, ImageSeries, McapRecording, TopicSeries
 from csdw_core.ingest.errors import McapIngestError
+from csdw_core.ingest.fields import STAMP_PAIRS as _STAMP_PAIRS
 from csdw_core.ingest.topic_map import TopicMap
 
 
@@ -171,7 +172,6 @@ STAMP_MIN_NS = 946_684_800 * NS
 """2000-01-01T00:00:00Z: an earlier header stamp is a clock that was never set."""
 STAMP_MAX_NS = 4_102_444_800 * NS
 """2100-01-01T00:00:00Z: a later header stamp is a unit error (e.g. microseconds read as ns)."""
-_STAMP_PAIRS = (("sec", "nanosec"), ("sec", "nsec"), ("seconds", "nanos"))
 
 
 def _stamp_ns(stamp: Any) -> int:
@@ -199,13 +199,6 @@ def _stamp_ns(stamp: Any) -> int:
         f"cannot read a time from a {type(stamp).__name__} (expected {{sec, nanosec}}, "
         "{sec, nsec}, {seconds, nanos}, float seconds or integer nanoseconds)"
     )
-
-
-def is_stamp(obj: Any) -> bool:
-    """Whether ``obj`` is a structured stamp :func:`_stamp_ns` reads."""
-    if isinstance(obj, (int, float, str, bytes, list, tuple)):
-        return False
-    return any(_has(obj, a) and _has(obj, b) for a, b in _STAMP_PAIRS)
 
 
 class _Grow:

@@ -48,3 +48,16 @@ def load_model[M: pydantic.BaseModel](
         return model.model_validate(data)
     except pydantic.ValidationError as exc:
         raise validation_error(exc, file=path) from exc
+
+
+def load_channel_map(path: str | Path):
+    """Read a :class:`~csdw_core.channels.ChannelMap` from YAML or JSON (errors name file and field)."""
+    from csdw_core.channels import ChannelMap
+    from csdw_core.errors import ChannelMapError
+
+    try:
+        return load_model(ChannelMap, path)
+    except ConfigError as exc:
+        raise ChannelMapError(
+            f"invalid channel map: {exc.message}", file=path, field=exc.field
+        ) from exc

@@ -45,6 +45,7 @@ from csdw_core.channels import ChannelMap, PairedChannels, pair_channels
 from csdw_core.constants import ACTION, EPISODE_INDEX, FRAME_INDEX, INDEX, OBS_STATE, TIMESTAMP
 from csdw_core.episodes import Episode
 from csdw_core.errors import ChannelMapError, ConfigError, DatasetError
+from csdw_core.io.configs import load_channel_map
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # never reach the Hub from a reader
 
@@ -545,7 +546,7 @@ def iter_episode_frames(
 def _load_channel_map(channel_map: ChannelMap | str | Path | None) -> ChannelMap | None:
     if channel_map is None or isinstance(channel_map, ChannelMap):
         return channel_map
-    return ChannelMap.load(channel_map)
+    return load_channel_map(channel_map)
 
 
 INGEST_META_FILE = "meta/csdw_ingest.json"

@@ -11,9 +11,19 @@
 * :mod:`csdw_core.pipeline.driver`: the stage registry, :func:`drive` and
   :func:`run_direct`.
 
-Nothing here imports Prefect or MLflow (``flows/`` does).
+Nothing here imports Prefect or MLflow (``flows/`` does). The names below load
+:mod:`csdw_core.pipeline.config` on first use only, so a CLI command that runs
+one stage does not import the simulator or the trainer's config.
 """
 
-from csdw_core.pipeline.config import PROFILES, PipelineConfig, deep_merge, load_pipeline_config
+from typing import Any
 
 __all__ = ["PROFILES", "PipelineConfig", "deep_merge", "load_pipeline_config"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in __all__:
+        from csdw_core.pipeline import config
+
+        return getattr(config, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

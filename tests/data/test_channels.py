@@ -9,6 +9,7 @@ import pytest
 
 from csdw_core.channels import ChannelMap, ChannelSpec, pair_channels
 from csdw_core.errors import ChannelMapError
+from csdw_core.io.configs import load_channel_map
 
 BIMANUAL = [
     *(f"left_{j}" for j in ("waist", "shoulder", "elbow", "gripper")),
@@ -113,12 +114,12 @@ def test_channel_map_loads_yaml_and_json(tmp_path):
         "  - {name: left_waist, command: left_waist, state: left_waist, arm: left}\n"
         "  - {name: left_gripper, command: 1, state: 1, gripper: true}\n"
     )
-    cmap = ChannelMap.load(yml)
+    cmap = load_channel_map(yml)
     assert cmap.channels[1].command == 1
     assert cmap.channels[1].resolved_gripper is True
     js = tmp_path / "map.json"
     js.write_text(json.dumps(cmap.model_dump()))
-    assert ChannelMap.load(js) == cmap
+    assert load_channel_map(js) == cmap
 
 
 @pytest.mark.parametrize(
@@ -137,6 +138,6 @@ def test_bad_channel_map_file_names_file_and_field(tmp_path, text, field):
     path = tmp_path / "map.yaml"
     path.write_text(text)
     with pytest.raises(ChannelMapError) as err:
-        ChannelMap.load(path)
+        load_channel_map(path)
     assert err.value.file == str(path)
     assert err.value.field is not None and err.value.field.startswith(field)

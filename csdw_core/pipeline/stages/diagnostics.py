@@ -98,7 +98,13 @@ def run(params: Params, out: Path) -> Result:
     rows = frame[frame["episode_index"] == episode].sort_values("frame_index")
     timeline = out / f"weights_episode_{episode}.png"
     plot_episode(
-        ep.command, ep.state, channels.names, rows, timeline, gamma=float(meta.get("gamma", 1.0))
+        ep.command,
+        ep.state,
+        channels.names,
+        rows,
+        timeline,
+        gamma=float(meta.get("gamma", 1.0)),
+        profile_weights=params.scoring.profile_weights,
     )
     hybrid = out / "hybrid_timeline.png"
     first = sorted(int(e) for e in frame["episode_index"].unique())[:8]
