@@ -222,6 +222,7 @@ def ingest_mcap(
                         episode_index=index,
                         num_frames=ep.num_frames,
                         duration_s=ep.duration_s,
+                        t_start_ns=int(ep.times_ns[0]),
                         task=ep_task,
                     )
                 )

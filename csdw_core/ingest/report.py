@@ -41,6 +41,10 @@ class EpisodeEntry(BaseModel):
     """Frames written (0 when rejected)."""
     duration_s: float = Field(default=0.0, ge=0)
     """Episode length on the frame grid, seconds."""
+    t_start_ns: int | None = None
+    """Source-log time of frame 0, ns, on the topic map's ``time_source`` clock (frame ``k`` is at
+    ``t_start_ns + round(k * 1e9 / fps)``); None for LeRobot sources and for datasets ingested
+    before it was recorded."""
     task: str | None = None
     """Task text stored with the episode."""
     kind: str | None = None
