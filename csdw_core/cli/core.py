@@ -130,6 +130,15 @@ def score_cmd(
     channel_map: ChannelMapOpt = None,
     episodes: EpisodesOpt = None,
     overwrite: OverwriteOpt = False,
+    sidecar_mcap: Annotated[
+        Path | None,
+        typer.Option(
+            "--sidecar-mcap",
+            help="Also write one <log>.csdw.mcap per source log into this directory: "
+            "/csdw/weight, /csdw/terms, /csdw/hybrid on the log's clock, for Foxglove "
+            "(datasets from `csdw ingest mcap`).",
+        ),
+    ] = None,
 ) -> None:
     """Score every frame: X, E, r, C_r, C_l, C_e, score, weight w_t and the Hybrid mask."""
     from csdw_core.cli.stage_io import run_stage_to_file
@@ -138,6 +147,8 @@ def score_cmd(
     _refuse_existing(out, overwrite)
     cfg = _config(config)
     eps = _episodes(dataset_root, episodes)
+    if sidecar_mcap is not None:  # refuse a dataset without source-log times before scoring
+        _check_sidecars(dataset_root, sidecar_mcap, eps, overwrite)
     params = score.Params(
         dataset=dataset_root,
         calibration=calibration,
@@ -156,6 +167,23 @@ def score_cmd(
         f"{res.frac_weight_gt_1_2:.1%} with w>1.2, hybrid threshold {res.threshold:.4f} "
         f"({res.hybrid_fraction:.1%} command targets) -> {out}"
     )
+    if sidecar_mcap is not None:
+        from csdw_core.io.sidecar import channel_terms_from_calibration, write_sidecars
+
+        terms = channel_terms_from_calibration(dataset_root, calibration, cfg, channel_map)
+        written = write_sidecars(
+            dataset_root, out, sidecar_mcap, channel_terms=terms, overwrite=overwrite
+        )
+        console.print(f"{len(written)} sidecar MCAP(s) -> {sidecar_mcap}")
+
+
+def _check_sidecars(root: Path, out_dir: Path, eps: list[int] | None, overwrite: bool) -> None:
+    from csdw_core.io.sidecar import read_ingest_clocks
+
+    clocks = read_ingest_clocks(root)
+    wanted = eps if eps is not None else sorted(clocks.episodes)
+    for path in clocks.sidecar_paths(out_dir, wanted).values():
+        _refuse_existing(path, overwrite)
 
 
 @app.command("plot-episode")
