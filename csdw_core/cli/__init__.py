@@ -14,10 +14,11 @@ from csdw_core.cli import (
     ingest,  # ingest mcap, ingest lerobot
     sim,  # simulate
     train,  # train, evaluate
+    view,  # view (Rerun recording of an episode)
 )
 from csdw_core.cli.app import app, run_app
 
-COMMAND_MODULES = (core, ingest, sim, train)
+COMMAND_MODULES = (core, ingest, sim, train, view)
 """Modules whose import registered their commands on ``app``."""
 
 

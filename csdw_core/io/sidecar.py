@@ -364,7 +364,8 @@ def channel_terms_from_calibration(
     return terms
 
 
-def _check_weights(table: pd.DataFrame, path: Path, gamma: float) -> None:
+def check_weight_values(table: pd.DataFrame, path: Path, gamma: float) -> None:
+    """Raise unless every term, score and profile is finite in [0, 1] and ``weight`` in [1, 1 + gamma]."""
     for col in WEIGHT_COLUMNS:
         v = table[col].to_numpy(dtype=np.float64)
         hi = 1.0 + gamma if col == "weight" else 1.0
@@ -381,16 +382,27 @@ def _check_weights(table: pd.DataFrame, path: Path, gamma: float) -> None:
             )
 
 
-def _episode_rows(table: pd.DataFrame, clock: EpisodeClock, path: Path) -> pd.DataFrame:
-    rows = table[table[EPISODE_INDEX] == clock.episode_index].sort_values(FRAME_INDEX)
-    frames = rows[FRAME_INDEX].to_numpy(dtype=np.int64)
-    if len(rows) != clock.num_frames or not np.array_equal(frames, np.arange(clock.num_frames)):
+def episode_weight_rows(
+    table: pd.DataFrame, episode: int, num_frames: int, path: Path
+) -> pd.DataFrame:
+    """The rows of ``episode`` sorted by frame; raise unless they are frames ``0..num_frames-1``."""
+    rows = table[table[EPISODE_INDEX] == episode].sort_values(FRAME_INDEX)
+    if rows.empty:
+        have = sorted(int(e) for e in pd.unique(table[EPISODE_INDEX]))
+        shown = ", ".join(map(str, have[:10])) + (" ..." if len(have) > 10 else "")
         raise DatasetError(
-            f"the weights file has {len(rows)} rows for episode {clock.episode_index}, the "
-            f"dataset {clock.num_frames} frames (0..{clock.num_frames - 1}): it was scored on "
-            "another dataset",
+            f"episode {episode} has no rows in the weights file (it scores episodes {shown})",
             file=path,
-            episode=clock.episode_index,
+            episode=episode,
+            field=EPISODE_INDEX,
+        )
+    frames = rows[FRAME_INDEX].to_numpy(dtype=np.int64)
+    if len(rows) != num_frames or not np.array_equal(frames, np.arange(num_frames)):
+        raise DatasetError(
+            f"the weights file has {len(rows)} rows for episode {episode}, the dataset "
+            f"{num_frames} frames (0..{num_frames - 1}): it was scored on another dataset",
+            file=path,
+            episode=episode,
             field=FRAME_INDEX,
         )
     return rows
@@ -521,11 +533,12 @@ def write_sidecars(
             file=weights,
             field="csdw.gamma",
         )
-    _check_weights(table, weights, gamma)
+    check_weight_values(table, weights, gamma)
     targets = clocks.sidecar_paths(out_dir, episodes)
     by_source: dict[str, list[tuple[EpisodeClock, pd.DataFrame]]] = {n: [] for n in targets}
     for clock in clocks.require(episodes):
-        by_source[clock.source].append((clock, _episode_rows(table, clock, weights)))
+        rows = episode_weight_rows(table, clock.episode_index, clock.num_frames, weights)
+        by_source[clock.source].append((clock, rows))
     per_channel: dict[int, tuple[list[str], dict[str, np.ndarray]]] = {}
     if channel_terms is not None:
         for ep, names, values in channel_terms(episodes):
@@ -588,6 +601,8 @@ __all__ = [
     "EpisodeClock",
     "IngestClocks",
     "channel_terms_from_calibration",
+    "check_weight_values",
+    "episode_weight_rows",
     "frame_times_ns",
     "read_ingest_clocks",
     "write_sidecars",
