@@ -87,6 +87,14 @@ def _camera_features(features: dict[str, dict]) -> dict[str, str]:
     }
 
 
+_MEDIA = {b"\x89PNG\r\n\x1a\n": "image/png", b"\xff\xd8\xff": "image/jpeg"}
+_MAGIC = tuple(_MEDIA)
+
+
+def _media_type(blob: bytes) -> str:
+    return next(m for magic, m in _MEDIA.items() if blob.startswith(magic))
+
+
 def _image_blobs(path: Path, key: str, episode: int, num_frames: int) -> list[bytes]:
     """The encoded image of each frame of ``episode`` (an ``image`` feature stored in the parquet)."""
     import pyarrow as pa
@@ -108,7 +116,12 @@ def _image_blobs(path: Path, key: str, episode: int, num_frames: int) -> list[by
             raise DatasetError(
                 f"frame {int(i)} has no embedded image bytes", file=path, episode=episode, field=key
             )
-        blobs.append(bytes(data))
+        data = bytes(data)
+        if not data.startswith(_MAGIC):
+            raise DatasetError(
+                f"frame {int(i)} is neither PNG nor JPEG", file=path, episode=episode, field=key
+            )
+        blobs.append(data)
     if len(blobs) != num_frames:
         raise DatasetError(
             f"{len(blobs)} images for {num_frames} frames", file=path, episode=episode, field=key
@@ -272,7 +285,10 @@ def write_episode_recording(
                 blobs = _image_blobs(info.episode_files[episode], key, episode, n)
                 for k, blob in enumerate(blobs):
                     set_frame(rec, k)
-                    rec.log(f"cameras/{_part(cam)}", rr.EncodedImage(contents=blob))
+                    rec.log(
+                        f"cameras/{_part(cam)}",
+                        rr.EncodedImage(contents=blob, media_type=_media_type(blob)),
+                    )
                 summary.entities[f"cameras/{_part(cam)}"] = n
             videos = [OBS_IMAGES_PREFIX + c for c, d in sorted(cams.items()) if d == "video"]
             if videos:
