@@ -160,3 +160,50 @@ def test_existing_recording_is_refused(scored, tmp_path, capsys):
     assert run_app([*argv, "--out", str(out), "--overwrite", "--no-cameras"]) == 0
     ents = _entities(out)
     assert "/csdw/weight" in ents and not any(e.startswith("/cameras") for e in ents)
+
+
+@pytest.mark.slow
+def test_video_cameras_are_decoded_frame_by_frame(tmp_path):
+    """A dataset with an MP4 camera: each frame decoded, close to the same log ingested as PNGs."""
+    import io
+
+    from PIL import Image
+
+    from csdw_core.ingest import TopicMap, ingest_mcap
+    from csdw_core.ingest.synth import teleop_streams, teleop_topic_map, write_synthetic_mcap
+
+    # SVT-AV1 (lerobot's encoder) crashes on very small frames: 64x64 is the smallest used here
+    log = write_synthetic_mcap(
+        tmp_path / "a.mcap", teleop_streams(1.0, seed=0, image_shape=(64, 64), image_hz=10)
+    )
+    tm = TopicMap.model_validate(teleop_topic_map(with_images=True))
+    for name, videos in (("vid", True), ("png", False)):
+        ingest_mcap([log], tm, tmp_path / name, 30, progress=False, use_videos=videos)
+    vid = tmp_path / "vid"
+    calib, weights = tmp_path / "c.json", tmp_path / "w.parquet"
+    assert run_app(["calibrate", str(vid), "--out", str(calib)]) == 0
+    assert run_app(["score", str(vid), "--calibration", str(calib), "--out", str(weights)]) == 0
+    out = tmp_path / "e.rrd"
+    argv = ["view", str(vid), "--weights", str(weights), "--episode", "0", "--out", str(out)]
+    assert run_app(argv) == 0
+    n = read_info(vid).episode_lengths[0]
+    cam = _entities(out)["/cameras/top"]
+    frames = _column(cam, "frame_index")
+    assert sorted(frames) == list(range(n))
+    pngs = pq.read_table(read_info(tmp_path / "png").episode_files[0]).to_pydict()
+    png = {
+        f: img["bytes"]
+        for f, img in zip(pngs["frame_index"], pngs["observation.images.top"], strict=True)
+    }
+    buffers = _column(cam, "Image:buffer")
+    for f, buf in zip(frames, buffers, strict=True):
+        got = np.asarray(buf, dtype=np.uint8).reshape(64, 64, 3).astype(float)
+        want = np.asarray(Image.open(io.BytesIO(png[f])).convert("RGB"), dtype=float)
+        # each synthetic image has a bright green row at its own index: AV1 is lossy, the row is not
+        assert got[:, :, 1].mean(axis=1).argmax() == want[:, :, 1].mean(axis=1).argmax(), f
+        assert np.abs(got - want).mean() < 8.0, f
+    rows = {
+        int(np.asarray(b, np.uint8).reshape(64, 64, 3)[:, :, 1].mean(axis=1).argmax())
+        for b in buffers
+    }
+    assert len(rows) > 5  # the frames really change along the episode
