@@ -210,3 +210,33 @@ def test_existing_sidecar_is_refused_unless_overwrite(scored, tmp_path):
     )
     assert sorted(p.name for p in side.iterdir()) == ["take0.csdw.mcap", "take1.csdw.mcap"]
     assert pd.Series([p.name for p in side.iterdir()]).str.startswith(".").sum() == 0
+
+
+@pytest.mark.slow
+def test_simulated_log_sidecar_is_on_the_log_clock(tmp_path):
+    """A real simulated teleop log (``csdw simulate``'s recorder) through ingest, score and sidecar."""
+    pytest.importorskip("mujoco")
+    import yaml
+
+    from csdw_core.ingest import ingest_mcap
+    from csdw_core.sim.recorder import record_episodes
+
+    logs = record_episodes("cable_insertion", [0], tmp_path / "logs", progress=False)
+    topic_map = yaml.safe_load((tmp_path / "logs" / "topics.yaml").read_text())
+    ds = tmp_path / "ds"
+    ingest_mcap(logs, tmp_path / "logs" / "topics.yaml", ds, 30, progress=False)
+    calib, weights, side = tmp_path / "c.json", tmp_path / "w.parquet", tmp_path / "side"
+    assert run_app(["calibrate", str(ds), "--out", str(calib)]) == 0
+    argv = ["score", str(ds), "--calibration", str(calib), "--out", str(weights)]
+    assert run_app([*argv, "--sidecar-mcap", str(side)]) == 0
+    table, _ = read_weights(weights)
+    sidecar = side / (logs[0].stem + ".csdw.mcap")
+    t0, first, last = _source_start(logs[0], topic_map)
+    msgs = _messages(sidecar, TOPIC_WEIGHT)
+    assert len(msgs) == len(table) > 100
+    assert [m[0] for m in msgs] == [t0 + round(k * NS / 30) for k in range(len(table))]
+    assert first <= msgs[0][0] and msgs[-1][0] <= last
+    np.testing.assert_array_equal(
+        [m[2]["weight"] for m in msgs], table.sort_values("index")["weight"]
+    )
+    assert table["weight"].max() > 1.0
