@@ -20,9 +20,9 @@ from pathlib import Path
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-_TESTS_INGEST = Path(__file__).resolve().parents[1] / "tests" / "ingest"
-if str(_TESTS_INGEST) not in sys.path:
-    sys.path.insert(0, str(_TESTS_INGEST))
+_TESTS = Path(__file__).resolve().parents[1] / "tests"
+if str(_TESTS) not in sys.path:
+    sys.path.insert(0, str(_TESTS))
 
 
 def _bare_decode(files: list[Path]) -> tuple[float, int]:

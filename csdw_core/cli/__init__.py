@@ -15,10 +15,11 @@ from csdw_core.cli import (
     inspect,  # inspect
     sim,  # simulate
     train,  # train, evaluate
+    view,  # view (Rerun recording of an episode)
 )
 from csdw_core.cli.app import app, run_app
 
-COMMAND_MODULES = (core, ingest, inspect, sim, train)
+COMMAND_MODULES = (core, ingest, inspect, sim, train, view)
 """Modules whose import registered their commands on ``app``."""
 
 
