@@ -565,3 +565,458 @@ def localisation_markdown(localisations: Mapping[str, Mapping[str, float]]) -> s
         "better when the extra-weight share exceeds it and the AUROC exceeds 0.5.",
     ]
     return "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------- any source: data, weights, training
+
+OFFLINE_SUBSET_TITLES = {
+    "all": "all frames",
+    "high_weight": "high-weight frames (top decile of w_t)",
+    "contact": "contact-like frames (Hybrid mask on)",
+}
+"""Frame subsets of the offline evaluation, as the report names them."""
+SETTING_COLORS = {"state": "#7f7f7f", "command": "#1f77b4", "hybrid": "#9467bd", "csdw": "#d62728"}
+"""One colour per setting in every figure (others cycle through matplotlib's)."""
+
+
+def _setting_color(setting: str, k: int) -> str:
+    import matplotlib
+
+    cycle = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
+    return SETTING_COLORS.get(setting, cycle[k % len(cycle)])
+
+
+def weighted_mean_bootstrap(
+    groups: Sequence[tuple[np.ndarray, np.ndarray]],
+    *,
+    n_boot: int = 2000,
+    level: float = 0.95,
+    seed: int = 0,
+) -> Estimate:
+    """Mean over seeds of per-seed weighted means, with a seeds-then-units bootstrap interval.
+
+    Args:
+        groups: per training seed, ``(values (n_s,), weights (n_s,))`` of its units (e.g. the
+            mean error of each held-out episode and its number of chunk targets). Units with a
+            NaN value or zero weight are dropped; a seed with none left is dropped.
+        n_boot: resamples.
+        level: coverage of the percentile interval.
+        seed: RNG seed (intervals are reproducible).
+
+    Returns:
+        NaN everywhere when no unit is left; a zero-width interval when only one unit is.
+    """
+    kept = []
+    for values, weights in groups:
+        v, w = np.asarray(values, dtype=np.float64), np.asarray(weights, dtype=np.float64)
+        ok = np.isfinite(v) & (w > 0)
+        if ok.any():
+            kept.append((v[ok], w[ok]))
+    if not kept:
+        return Estimate(float("nan"), float("nan"), float("nan"))
+    point = float(np.mean([np.average(v, weights=w) for v, w in kept]))
+    rng = np.random.default_rng(seed)
+    per_seed = np.empty((len(kept), n_boot))
+    for s, (v, w) in enumerate(kept):
+        idx = rng.integers(0, v.size, size=(n_boot, v.size))
+        per_seed[s] = (v[idx] * w[idx]).sum(axis=1) / w[idx].sum(axis=1)
+    pick = rng.integers(0, len(kept), size=(n_boot, len(kept)))
+    means = per_seed[pick, np.arange(n_boot)[:, None]].mean(axis=1)
+    lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return Estimate(point, float(min(lo, point)), float(max(hi, point)))
+
+
+def calibration_markdown(calibration: Mapping) -> str:
+    """Markdown table of a ``calibration.json`` (its dict): one row per channel.
+
+    Ranges per stream, polarity, response time (frames and seconds), noise floor, and
+    whether the channel is active (contributes to the weight) or why not.
+    """
+    ch = calibration.get("channels", [])
+    lines = [
+        "### Calibration (per channel)",
+        "",
+        f"{len(ch)} paired channels, fps {calibration.get('fps', float('nan')):g}, median response "
+        f"k_bar = {calibration.get('k_bar')} frames, calibrated on "
+        f"{len(calibration.get('episodes', []))} episodes.",
+        "",
+        "| Channel | Gripper | Command range | State range | Polarity | Response (frames / s) "
+        "| Response corr. | Noise floor | Active |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for c in ch:
+        active = "yes" if c["active"] else f"no: {c.get('inactive_reason') or 'inactive'}"
+        lines.append(
+            f"| {c['name']} | {'yes' if c['gripper'] else 'no'} | "
+            f"[{c['lo_command']:.4g}, {c['hi_command']:.4g}] | "
+            f"[{c['lo_state']:.4g}, {c['hi_state']:.4g}] | {c['polarity']:+d} | "
+            f"{c['response_frames']} / {c['response_s']:.3f} | {c['response_corr']:.3f} | "
+            f"{c['noise_floor']:.3g} | {active} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def weight_stats(frame: pd.DataFrame) -> dict[str, float]:
+    """Distribution of the frame weights ``w_t`` and the Hybrid fraction of a weights table."""
+    w = frame["weight"].to_numpy(dtype=np.float64)
+    if w.size == 0:
+        raise ConfigError("the weights table holds no frames", field="weight")
+    q = np.percentile(w, [50, 90, 99])
+    return {
+        "frames": float(w.size),
+        "episodes": float(frame["episode_index"].nunique()),
+        "mean": float(w.mean()),
+        "std": float(w.std()),
+        "p50": float(q[0]),
+        "p90": float(q[1]),
+        "p99": float(q[2]),
+        "max": float(w.max()),
+        "frac_gt_1_2": float((w > 1.2).mean()),
+        "hybrid_fraction": float(frame["hybrid"].to_numpy(dtype=bool).mean()),
+        **{f"term_mean_{t}": float(frame[t].mean()) for t in ("C_r", "C_l", "C_e")},
+    }
+
+
+def weights_markdown(stats: Mapping[str, float], threshold: float | None = None) -> str:
+    """Markdown summary of :func:`weight_stats`."""
+    thr = "" if threshold is None else f" (Hybrid threshold on the score: {threshold:.3f})"
+    return (
+        "### Weight distribution and Hybrid fraction\n\n"
+        "| Frames | Episodes | mean w_t | std | median | P90 | P99 | max | w_t > 1.2 | "
+        "Hybrid fraction | mean C_r | mean C_l | mean C_e |\n"
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+        f"| {int(stats['frames'])} | {int(stats['episodes'])} | {stats['mean']:.3f} | "
+        f"{stats['std']:.3f} | {stats['p50']:.3f} | {stats['p90']:.3f} | {stats['p99']:.3f} | "
+        f"{stats['max']:.3f} | {_pct(stats['frac_gt_1_2'])} | {_pct(stats['hybrid_fraction'])} | "
+        f"{stats['term_mean_C_r']:.3f} | {stats['term_mean_C_l']:.3f} | "
+        f"{stats['term_mean_C_e']:.3f} |\n\n"
+        f"Hybrid fraction: frames whose Hybrid target is the command{thr}.\n"
+    )
+
+
+@serialised
+def plot_weight_histogram(frame: pd.DataFrame, out: Path, *, title: str = "") -> Path:
+    """Histogram of ``w_t`` (log counts, so the mass at 1 does not hide the tail), P90 marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    w = frame["weight"].to_numpy(dtype=np.float64)
+    hyb = frame["hybrid"].to_numpy(dtype=bool)
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    lo, hi = float(w.min()), float(w.max())
+    bins = np.linspace(lo, hi if hi > lo else lo + 1e-6, 41)
+    ax.hist(
+        [w[~hyb], w[hyb]],
+        bins=bins,
+        stacked=True,
+        color=["#b0b0b0", "#d62728"],
+        label=["Hybrid: state target", "Hybrid: command target"],
+    )
+    p90 = float(np.percentile(w, 90))
+    ax.axvline(p90, color="k", ls="--", lw=1, label=f"P90 = {p90:.3f} (high-weight cut)")
+    ax.set_yscale("log")
+    ax.set_xlabel("frame weight w_t")
+    ax.set_ylabel("frames (log scale)")
+    ax.set_title(title or f"Weight distribution ({w.size} frames)", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, out)
+
+
+@serialised
+def plot_weight_terms(
+    frame: pd.DataFrame,
+    out: Path,
+    *,
+    episodes: Sequence[int],
+    profile_weights: Sequence[float],
+    gamma: float,
+    title: str = "",
+) -> Path:
+    """Per episode: the score's terms ``a_r C_r``, ``a_l C_l``, ``a_e C_e`` stacked, the
+    clipped score (right axis: ``w_t = 1 + gamma * score``) and the Hybrid frames shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    eps = list(episodes)
+    if not eps:
+        raise ConfigError("no episode to draw", field="episodes")
+    groups = {int(k): g.sort_values("frame_index") for k, g in frame.groupby("episode_index")}
+    colors = {"C_r": "#4c72b0", "C_l": "#dd8452", "C_e": "#55a868"}
+    fig, axes = plt.subplots(len(eps), 1, figsize=(9, 2.1 * len(eps) + 0.6), squeeze=False)
+    for ax, ep in zip(axes[:, 0], eps, strict=True):
+        if ep not in groups:
+            raise ConfigError(f"episode {ep} is not in the weights table", field="episode_index")
+        g = groups[ep]
+        t = g["frame_index"].to_numpy()
+        parts = [
+            a * g[c].to_numpy(dtype=np.float64)
+            for a, c in zip(profile_weights, colors, strict=True)
+        ]
+        hyb = g["hybrid"].to_numpy(dtype=bool)
+        ax.fill_between(t, 0, 1.05, where=hyb, color="#f2b8b8", step="mid", lw=0)
+        ax.stackplot(
+            t, *parts, colors=list(colors.values()), alpha=0.85, step=None, edgecolor="none"
+        )
+        ax.plot(t, g["score"].to_numpy(), color="k", lw=1)
+        ax.set_ylim(0, 1.05)
+        ax.set_xlim(t.min(), t.max() if t.max() > t.min() else t.min() + 1)
+        ax.set_ylabel(f"episode {ep}\nscore", fontsize=8)
+        right = ax.secondary_yaxis(
+            "right", functions=(lambda s: 1 + gamma * s, lambda w: (w - 1) / max(gamma, 1e-12))
+        )
+        right.set_ylabel("w_t", fontsize=8)
+    axes[-1, 0].set_xlabel("frame")
+    a_r, a_l, a_e = profile_weights
+    handles = [
+        Patch(color=colors["C_r"], label=f"{a_r:g} C_r (delayed progress)"),
+        Patch(color=colors["C_l"], label=f"{a_l:g} C_l (sustained effort)"),
+        Patch(color=colors["C_e"], label=f"{a_e:g} C_e (effort changes)"),
+        plt.Line2D([], [], color="k", lw=1, label="score = clip(sum, 0, 1)"),
+        Patch(color="#f2b8b8", label="Hybrid: command target"),
+    ]
+    top = 1 - 0.75 / (2.1 * len(eps) + 0.6)
+    fig.suptitle(title or "Per-episode weight and its terms", fontsize=10, y=0.998)
+    fig.legend(
+        handles=handles,
+        loc="upper center",
+        bbox_to_anchor=(0.5, top + 0.5 * (1 - top)),
+        ncol=3,
+        fontsize=7,
+        frameon=False,
+    )
+    fig.tight_layout(rect=(0, 0, 1, top - 0.02))
+    return _save(fig, out)
+
+
+def training_curves(histories: Sequence[tuple[str, int, Path]]) -> pd.DataFrame:
+    """``setting, train_seed, step, loss`` of every run's ``losses.csv`` (validated)."""
+    frames = []
+    for setting, seed, path in histories:
+        path = Path(path)
+        try:
+            df = pd.read_csv(path, usecols=["step", "loss"])
+        except (OSError, ValueError, pd.errors.ParserError) as exc:
+            raise ConfigError(f"cannot read the loss curve: {exc}", file=path) from exc
+        if not np.isfinite(df["loss"].to_numpy(dtype=np.float64)).all():
+            raise ConfigError("non-finite training loss", file=path, field="loss")
+        frames.append(df.assign(setting=setting, train_seed=int(seed)))
+    if not frames:
+        return pd.DataFrame(columns=["step", "loss", "setting", "train_seed"])
+    return pd.concat(frames, ignore_index=True)
+
+
+def training_markdown(curves: pd.DataFrame) -> str:
+    """Final loss per run (mean of the last 10% of logged steps)."""
+    if curves.empty:
+        return ""
+    lines = [
+        "### Training (eq. 7 loss per setting)",
+        "",
+        "| Setting | Seed | Steps | Final loss (mean of last 10% of logged steps) |",
+        "|---|---:|---:|---:|",
+    ]
+    for (setting, seed), g in curves.groupby(["setting", "train_seed"], sort=False):
+        g = g.sort_values("step")
+        tail = g["loss"].to_numpy()[-max(1, len(g) // 10) :]
+        lines.append(f"| {_title(setting)} | {seed} | {int(g['step'].max())} | {tail.mean():.4g} |")
+    lines += [
+        "",
+        "Losses of different settings are not comparable as model quality: each setting "
+        "fits its own targets (and CSDW its weights); compare settings by the evaluation.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+@serialised
+def plot_training_curves(curves: pd.DataFrame, out: Path, *, title: str = "") -> Path:
+    """Loss against step, one colour per setting, one line per training seed (log scale)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    settings = list(dict.fromkeys(curves["setting"]))
+    for k, setting in enumerate(settings):
+        color = _setting_color(setting, k)
+        for i, (_, g) in enumerate(curves[curves.setting == setting].groupby("train_seed")):
+            g = g.sort_values("step")
+            ax.plot(
+                g["step"],
+                g["loss"],
+                color=color,
+                lw=1.2,
+                marker="o" if len(g) < 3 else None,
+                ms=3,
+                label=_title(setting) if i == 0 else None,
+            )
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel("training loss (eq. 7)")
+    ax.set_title(title or "Training curves (one line per seed)", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, out)
+
+
+def offline_table(errors: pd.DataFrame) -> pd.DataFrame:
+    """Per setting, target and subset: the held-out action error with its 95% interval.
+
+    ``errors`` has columns ``setting, train_seed, episode_index, target, subset, mse,
+    targets`` (the ``errors.parquet`` of every ``offline_eval`` run). ``mse`` here is the
+    mean over training seeds of each seed's error pooled over its chunk targets;
+    ``ci_low``/``ci_high`` a bootstrap over seeds, then held-out episodes.
+    """
+    rows = []
+    settings = [s for s in setting_names() if s in set(errors["setting"])]
+    settings += [s for s in dict.fromkeys(errors["setting"]) if s not in settings]
+    for setting in settings:
+        for target in ("command", "state"):
+            for subset in OFFLINE_SUBSET_TITLES:
+                sel = errors[
+                    (errors.setting == setting)
+                    & (errors.target == target)
+                    & (errors.subset == subset)
+                ]
+                if sel.empty:
+                    continue
+                groups = [
+                    (g["mse"].to_numpy(), g["targets"].to_numpy())
+                    for _, g in sel.groupby("train_seed", sort=True)
+                ]
+                est = weighted_mean_bootstrap(groups)
+                rows.append(
+                    {
+                        "setting": setting,
+                        "target": target,
+                        "subset": subset,
+                        "mse": est.value,
+                        "ci_low": est.low,
+                        "ci_high": est.high,
+                        "seeds": int(sel["train_seed"].nunique()),
+                        "episodes": int(sel["episode_index"].nunique()),
+                        "targets": int(sel["targets"].sum()),
+                    }
+                )
+    return pd.DataFrame(
+        rows,
+        columns=[
+            "setting",
+            "target",
+            "subset",
+            "mse",
+            "ci_low",
+            "ci_high",
+            "seeds",
+            "episodes",
+            "targets",
+        ],
+    )
+
+
+def _num(x: float) -> str:
+    return "n/a" if not np.isfinite(x) else f"{x:.4g}"
+
+
+def offline_markdown(table: pd.DataFrame, held_out: Sequence[int]) -> str:
+    """Markdown of :func:`offline_table`: one row per setting, a column per target and subset."""
+    if table.empty:
+        return ""
+    subsets = list(OFFLINE_SUBSET_TITLES)
+    header = ["Setting"] + [
+        f"vs {t} targets: {OFFLINE_SUBSET_TITLES[s]}" for t in ("command", "state") for s in subsets
+    ]
+    lines = [
+        "### Offline evaluation on held-out episodes (action error, lower is better)",
+        "",
+        f"Held-out episodes (never trained on): {list(held_out)}. Each frame's sampled chunk "
+        "is compared with the recorded targets of its own frames: mean squared error per "
+        "coordinate, in command units, with 95% bootstrap intervals (training seeds, then "
+        "held-out episodes).",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|---|" + "|".join(["---:"] * (len(header) - 1)) + "|",
+    ]
+    for setting in dict.fromkeys(table["setting"]):
+        cells = [_title(setting)]
+        for target in ("command", "state"):
+            for subset in subsets:
+                r = table[
+                    (table.setting == setting) & (table.target == target) & (table.subset == subset)
+                ]
+                if r.empty or not np.isfinite(r.iloc[0]["mse"]):
+                    cells.append("n/a (no such frames)")
+                    continue
+                r = r.iloc[0]
+                cells.append(f"{_num(r.mse)} [{_num(r.ci_low)}, {_num(r.ci_high)}]")
+        lines.append("| " + " | ".join(cells) + " |")
+    n = table.groupby("subset")["targets"].max()
+    lines += [
+        "",
+        "Chunk targets per subset (one setting): "
+        + ", ".join(f"{OFFLINE_SUBSET_TITLES[s]} {int(n.get(s, 0))}" for s in subsets)
+        + ".",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+@serialised
+def plot_offline_errors(table: pd.DataFrame, out: Path, *, title: str = "") -> Path:
+    """Held-out action error per setting and frame subset, one panel per target, 95% CIs.
+
+    A dot marks every value so that a near-zero bar stays visible; a subset without
+    frames is written as "n/a" instead of drawn as a zero.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    settings = list(dict.fromkeys(table["setting"]))
+    subsets = list(OFFLINE_SUBSET_TITLES)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.0), squeeze=False)
+    x = np.arange(len(subsets))
+    width = 0.8 / max(len(settings), 1)
+    for ax, target in zip(axes[0], ("command", "state"), strict=True):
+        for k, setting in enumerate(settings):
+            vals, lo, hi = [], [], []
+            for subset in subsets:
+                r = table[
+                    (table.setting == setting) & (table.target == target) & (table.subset == subset)
+                ]
+                ok = not r.empty and np.isfinite(r.iloc[0]["mse"])
+                vals.append(r.iloc[0]["mse"] if ok else np.nan)
+                lo.append(r.iloc[0]["ci_low"] if ok else np.nan)
+                hi.append(r.iloc[0]["ci_high"] if ok else np.nan)
+            v = np.array(vals, dtype=float)
+            pos = x + (k - (len(settings) - 1) / 2) * width
+            color = _setting_color(setting, k)
+            ax.bar(pos, v, width * 0.9, color=color, alpha=0.8, label=_title(setting))
+            ax.errorbar(
+                pos,
+                v,
+                yerr=[v - np.array(lo, dtype=float), np.array(hi, dtype=float) - v],
+                fmt="o",
+                color="k",
+                ms=3,
+                capsize=3,
+                lw=1,
+            )
+            for p, val in zip(pos, v, strict=True):
+                if not np.isfinite(val):
+                    ax.text(p, 0, "n/a", ha="center", va="bottom", fontsize=7, rotation=90)
+        ax.set_xticks(x, [OFFLINE_SUBSET_TITLES[s].split(" (")[0] for s in subsets], fontsize=8)
+        ax.set_ylabel(f"MSE vs {target} targets, 95% CI")
+        ax.set_title(f"Against recorded {target} targets", fontsize=10)
+        ax.set_ylim(bottom=0)
+        ax.legend(fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return _save(fig, out)

@@ -103,8 +103,16 @@ class LeRobotSource(_Model):
     kind: Literal["lerobot"] = "lerobot"
     name: str = Field("lerobot", pattern=NAME_PATTERN)
     """Name of this data source (the MLflow experiment is csdw/<name>)."""
-    root: str
-    """Local dataset root."""
+    root: str | None = None
+    """Local dataset root (with ``repo_id``: where that dataset lives; None: resolve ``repo_id``)."""
+    repo_id: str | None = Field(
+        None, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*/[A-Za-z0-9][A-Za-z0-9_.-]*$"
+    )
+    """Hugging Face dataset id (``owner/name``), resolved from the local caches when ``root`` is
+    None: LeRobot's own (``$HF_LEROBOT_HOME/<repo_id>``), else the Hugging Face hub cache, which
+    downloads it when the machine is online (``HF_HUB_OFFLINE=1``: cache only)."""
+    revision: str | None = None
+    """Branch, tag or commit of ``repo_id`` (None: the hub's default branch)."""
     command_key: str = "action"
     """Feature holding the operator's commands."""
     state_key: str = "observation.state"
@@ -113,6 +121,12 @@ class LeRobotSource(_Model):
     """Channel map (YAML/JSON) when command and state names differ."""
     eval_task: str | None = None
     """Benchmark task to evaluate policies in (None: no rollouts)."""
+
+    @pydantic.model_validator(mode="after")
+    def _root_or_repo(self) -> LeRobotSource:
+        if self.root is None and self.repo_id is None:
+            raise ValueError("give the dataset's root, its repo_id, or both")
+        return self
 
 
 Source = Annotated[SimSource | McapSource | LeRobotSource, Field(discriminator="kind")]
@@ -157,7 +171,10 @@ class EvalPlan(_Model):
     trials: dict[str, Annotated[int, Field(ge=1)]] | Annotated[int, Field(ge=1)] = 10
     """Rollouts per task: one count for all, or task -> count."""
     seed: int = Field(10_000, ge=0)
-    """Seed of the first trial (kept apart from demonstration seeds)."""
+    """Seed of the first trial. With a sim source, the trial seeds ``seed .. seed + trials - 1``
+    of every task must not overlap that task's demonstration seeds (``source.seed ..
+    source.seed + episodes - 1``): a config that would evaluate on a demo's initial
+    conditions is refused."""
     videos: int = Field(1, ge=0)
     """MP4 videos of the first few trials per run (0: none)."""
     video_settings: tuple[str, ...] = SETTINGS
@@ -236,6 +253,24 @@ class PipelineConfig(_Model):
             preset.pop("source", None)
         return deep_merge(preset, data)
 
+    @pydantic.model_validator(mode="after")
+    def _eval_seeds_apart_from_demos(self) -> PipelineConfig:
+        """Refuse trial seeds that are demonstration seeds (rollouts on training conditions)."""
+        if not isinstance(self.source, SimSource):
+            return self
+        for task in self.source.tasks:
+            demos, trials = _seed_range(self.source, task), _seed_range(self.evaluation, task)
+            if demos is None or trials is None:
+                continue  # a missing per-task count is reported where it is used
+            low, high = max(demos[0], trials[0]), min(demos[1], trials[1])
+            if low <= high:
+                raise ValueError(
+                    f"evaluation seeds {trials[0]}..{trials[1]} of {task} overlap its "
+                    f"demonstration seeds {demos[0]}..{demos[1]} (seeds {low}..{high}): "
+                    "move evaluation.seed past the demonstrations or source.seed below it"
+                )
+        return self
+
     def tasks(self) -> list[str]:
         """Names of the data streams this config runs (sim tasks, or the source name)."""
         if isinstance(self.source, SimSource):
@@ -254,6 +289,13 @@ class PipelineConfig(_Model):
 
     def config_hash(self) -> str:
         return fingerprint(self.model_dump(mode="json"))
+
+
+def _seed_range(plan: SimSource | EvalPlan, task: str) -> tuple[int, int] | None:
+    """First and last seed of ``task`` under a source (demos) or an eval plan (trials)."""
+    counts = plan.episodes if isinstance(plan, SimSource) else plan.trials
+    n = counts.get(task) if isinstance(counts, dict) else counts
+    return None if n is None else (plan.seed, plan.seed + n - 1)
 
 
 PROFILES: dict[str, dict[str, Any]] = {

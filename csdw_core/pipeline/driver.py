@@ -10,6 +10,15 @@ orchestration benchmark's baseline) are the same sequence, not two copies.
 :func:`execute` is what one stage run is, everywhere: the stage's output
 directory from its key (:mod:`csdw_core.pipeline.store`), then the stage
 module's ``run`` inside :func:`~csdw_core.pipeline.store.run_stage`.
+
+**Held-out split (sources without an evaluation task).** Real data has no
+simulator to roll policies out in, so when ``config.eval_task(task)`` is None the
+last :data:`HOLDOUT_FRACTION` of the episodes by index (at least one, when there
+are two or more) are held out: calibration (hence the Hybrid threshold) and every
+training run use the other episodes only (``calibrate.Params.episodes``,
+``TrainConfig.train_episodes``), the same split for every setting and seed, and
+stage ``offline_eval`` measures each policy's action error on the held-out ones.
+With rollouts (sim, or an ``eval_task``) nothing is held out and nothing changes.
 """
 
 from __future__ import annotations
@@ -20,13 +29,14 @@ from types import ModuleType
 from typing import Any, Protocol
 
 from csdw_core.pipeline import store
-from csdw_core.pipeline.config import PipelineConfig, SimSource
+from csdw_core.pipeline.config import LeRobotSource, PipelineConfig, SimSource
 from csdw_core.pipeline.stages import (
     calibrate,
     diagnostics,
     evaluate,
     ingest,
     labels,
+    offline_eval,
     report,
     score,
     simulate,
@@ -49,6 +59,7 @@ STAGES: dict[str, ModuleType] = {
         train,
         evaluate,
         summary,
+        offline_eval,
     )
 }
 """The keyed stages by name (``report`` is not keyed: it always runs)."""
@@ -108,6 +119,11 @@ class Hooks(Protocol):
 
     def report_done(self, report: report.Result) -> None: ...
 
+    # Optional (called when present; NoHooks has both):
+    #   offline_done(task, setting, seed, result: offline_eval.Result) -> None, called for each
+    #     policy just before its policy_done (log result.metrics() on that policy's run);
+    #   run_links() -> dict[str, str], run name -> MLflow run URI, asked before the report.
+
 
 class InlineExecutor:
     """Every stage in this process, one after the other."""
@@ -138,6 +154,70 @@ class NoHooks:
 
     def report_done(self, report) -> None:
         pass
+
+    def offline_done(self, task, setting, seed, result) -> None:
+        pass
+
+    def run_links(self) -> dict[str, str]:
+        return {}
+
+
+HOLDOUT_FRACTION = 0.2
+"""Share of episodes held out from training when there are no rollouts (the last ones)."""
+
+
+def held_out_episodes(episodes: Sequence[int], fraction: float = HOLDOUT_FRACTION) -> list[int]:
+    """The last ``ceil(fraction * n)`` episodes by index (at least 1; none when n < 2)."""
+    import math
+
+    eps = sorted(int(e) for e in episodes)
+    if len(eps) < 2:
+        return []
+    k = min(len(eps) - 1, max(1, math.ceil(fraction * len(eps))))
+    return eps[-k:]
+
+
+def resolve_lerobot_root(source: LeRobotSource) -> Path:
+    """The local root of a LeRobot source: ``root``, else ``repo_id`` from the local caches.
+
+    Looks in LeRobot's own cache (``$HF_LEROBOT_HOME/<repo_id>``, where ``LeRobotDataset``
+    puts what it downloads), then asks the Hugging Face hub client for the dataset
+    snapshot: from its cache, downloading it when the machine is online (with
+    ``HF_HUB_OFFLINE=1`` only the cache is read).
+    """
+    import os
+
+    from csdw_core.errors import DatasetError
+
+    if source.root is not None:
+        return Path(source.root)
+    from huggingface_hub.constants import HF_HOME
+
+    repo_id = str(source.repo_id)  # the source's validator guarantees root or repo_id
+    lerobot_home = Path(os.getenv("HF_LEROBOT_HOME", Path(HF_HOME) / "lerobot")).expanduser()
+    local = lerobot_home / repo_id
+    if (local / "meta" / "info.json").is_file() and source.revision is None:
+        return local
+    from huggingface_hub import snapshot_download
+    from huggingface_hub.errors import HfHubHTTPError, LocalEntryNotFoundError
+
+    try:
+        path = snapshot_download(repo_id, repo_type="dataset", revision=source.revision)
+    except (LocalEntryNotFoundError, HfHubHTTPError, OSError, ValueError) as exc:
+        offline = os.environ.get("HF_HUB_OFFLINE", "0") not in ("", "0", "false", "False")
+        raise DatasetError(
+            f"dataset {source.repo_id!r} is neither in {lerobot_home} nor in the Hugging Face "
+            f"cache{' (HF_HUB_OFFLINE is set: no download)' if offline else ''}: {exc}",
+            field="source.repo_id",
+        ) from exc
+    root = Path(path)
+    if not (root / "meta" / "info.json").is_file():
+        raise DatasetError(
+            f"the snapshot of {source.repo_id!r} is not a LeRobot dataset (no meta/info.json)",
+            file=root,
+            field="source.repo_id",
+        )
+    return root
 
 
 def _ingest_params(config: PipelineConfig, ex: Executor, hooks: Hooks, work: str, task: str):
@@ -172,11 +252,17 @@ def _ingest_params(config: PipelineConfig, ex: Executor, hooks: Hooks, work: str
             skip_bad=source.skip_bad,
         )
     return ingest.LeRobotInput(
-        root=Path(source.root),
+        root=resolve_lerobot_root(source),
         command_key=source.command_key,
         state_key=source.state_key,
         channel_map=config.channel_map(),
     )
+
+
+def _run_config(config: PipelineConfig, seed: int, train_eps: tuple[int, ...] | None):
+    """The TrainConfig of one run: the plan's, restricted to the training split when one is set."""
+    cfg = config.train.run_config(seed)
+    return cfg if train_eps is None else cfg.model_copy(update={"train_episodes": train_eps})
 
 
 def drive(config: PipelineConfig, ex: Executor, hooks: Hooks) -> report.Result:
@@ -188,6 +274,7 @@ def drive(config: PipelineConfig, ex: Executor, hooks: Hooks) -> report.Result:
     cmap = config.channel_map()
     policies: list[report.PolicyTrials] = []
     localisations: dict[str, diagnostics.Localisation] = {}
+    task_data: list[report.TaskData] = []
     for task in config.tasks():
         hooks.task_started(task)
         source = _ingest_params(config, ex, hooks, work, task)
@@ -195,15 +282,20 @@ def drive(config: PipelineConfig, ex: Executor, hooks: Hooks) -> report.Result:
         hooks.stage_done(task, "ingest", ing, config.source.model_dump(mode="json"))
         dataset = ing.dataset
 
+        episodes = sorted(read_info(dataset).episode_lengths)
+        eval_task = config.eval_task(task)
+        held_out = held_out_episodes(episodes) if eval_task is None else []
+        train_eps = tuple(e for e in episodes if e not in set(held_out)) if held_out else None
         cal = ex.run(
             "calibrate",
             work,
             task,
-            calibrate.Params(dataset=dataset, scoring=scoring, channel_map=cmap),
+            calibrate.Params(
+                dataset=dataset, scoring=scoring, channel_map=cmap, episodes=train_eps
+            ),
         )
         hooks.stage_done(task, "calibrate", cal, scoring.model_dump(mode="json"))
 
-        episodes = sorted(read_info(dataset).episode_lengths)
         parts = ex.map(
             "score",
             work,
@@ -255,6 +347,7 @@ def drive(config: PipelineConfig, ex: Executor, hooks: Hooks) -> report.Result:
         hooks.stage_done(task, "labels", lab, None)
 
         combos = [(s, seed) for s in config.train.settings for seed in config.train.seeds]
+
         trained = ex.map(
             "train",
             work,
@@ -265,13 +358,31 @@ def drive(config: PipelineConfig, ex: Executor, hooks: Hooks) -> report.Result:
                     labels=lab.labels,
                     weights=wts.weights,
                     setting=setting,
-                    config=config.train.run_config(seed),
+                    config=_run_config(config, seed, train_eps),
                 )
                 for setting, seed in combos
             ],
         )
-        eval_task = config.eval_task(task)
-        for (setting, seed), tr in zip(combos, trained, strict=True):
+        offline: list[offline_eval.Result | None] = [None] * len(combos)
+        if held_out:
+            offline = ex.map(
+                "offline_eval",
+                work,
+                task,
+                [
+                    offline_eval.Params(
+                        run_dir=tr.run_dir,
+                        dataset=dataset,
+                        labels=lab.labels,
+                        weights=wts.weights,
+                        episodes=tuple(held_out),
+                        setting=setting,
+                        train_seed=seed,
+                    )
+                    for (setting, seed), tr in zip(combos, trained, strict=True)
+                ],
+            )
+        for (setting, seed), tr, off in zip(combos, trained, offline, strict=True):
             summ, evals = None, []
             if eval_task is not None:
                 groups = store.chunks(
@@ -307,13 +418,44 @@ def drive(config: PipelineConfig, ex: Executor, hooks: Hooks) -> report.Result:
                         task=eval_task, setting=setting, train_seed=seed, trials=summ.trials
                     )
                 )
+            if off is not None and hasattr(hooks, "offline_done"):
+                hooks.offline_done(task, setting, seed, off)
             hooks.policy_done(task, setting, seed, tr, summ, evals)
+        note = None
+        if eval_task is None and not held_out:
+            note = (
+                f"No offline evaluation: the source has {len(episodes)} episode(s), and holding "
+                "one out needs at least two."
+            )
+        task_data.append(
+            report.TaskData(
+                task=task,
+                calibration=cal.calibration,
+                weights=wts.weights,
+                profile_weights=tuple(scoring.profile_weights),
+                gamma=scoring.gamma,
+                runs=tuple(
+                    report.TrainedRun(setting=s, train_seed=seed, history=tr.history)
+                    for (s, seed), tr in zip(combos, trained, strict=True)
+                ),
+                offline=tuple(
+                    report.OfflineRun(setting=s, train_seed=seed, errors=off.errors)
+                    for (s, seed), off in zip(combos, offline, strict=True)
+                    if off is not None
+                ),
+                held_out=tuple(held_out),
+                offline_note=note,
+            )
+        )
         hooks.task_done(task)
+    links = hooks.run_links() if hasattr(hooks, "run_links") else {}
     rep = report.run(
         report.Params(
             title=f"Stage success rates ({config.profile} profile)",
             policies=tuple(policies),
             localisation=localisations,
+            tasks=tuple(task_data),
+            links=dict(links),
         ),
         Path(config.report_dir),
     )
