@@ -959,7 +959,7 @@ def offline_markdown(table: pd.DataFrame, held_out: Sequence[int]) -> str:
     n = table.groupby("subset")["targets"].max()
     lines += [
         "",
-        "Chunk targets per subset (one setting): "
+        "Chunk targets per subset (one setting, summed over its training seeds): "
         + ", ".join(f"{OFFLINE_SUBSET_TITLES[s]} {int(n.get(s, 0))}" for s in subsets)
         + ".",
     ]

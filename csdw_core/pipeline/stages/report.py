@@ -255,7 +255,6 @@ def run(params: Params, out: Path) -> Result:
         )
     else:
         md = (
-            f"### {params.title}\n\n"
             "No rollouts were run (no evaluation task for this data source); "
             "settings are compared offline on held-out episodes below.\n"
         )
@@ -274,7 +273,7 @@ def run(params: Params, out: Path) -> Result:
             offline_rows.append(off)
     write_text_atomic(out / "table.md", md, overwrite=True)
     files.append(out / "table.md")
-    page = write_html(out, params.title, sections, params.links)
+    page = write_html(out, f"CSDW report: {params.title}", sections, params.links)
     files.append(page)
     offline = json.loads(pd.concat(offline_rows).to_json(orient="records")) if offline_rows else []
     return Result(markdown=md, files=files, report_dir=out, table=table, offline=offline, html=page)
