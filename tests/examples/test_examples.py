@@ -94,7 +94,7 @@ def _nonblank(path: Path) -> bool:
 
 @pytest.mark.slow
 def test_lerobot_example_report(lerobot_run):
-    config, report, _ = lerobot_run
+    config, report, tmp = lerobot_run
     md = report.markdown
     assert "No rollouts were run" in md  # and yet the report is full:
     for heading in (
@@ -134,6 +134,20 @@ def test_lerobot_example_report(lerobot_run):
         assert f.is_file() and f.parent == Path(config.report_dir)
         if f.suffix == ".png":
             assert _nonblank(f), f
+    # a policy is never evaluated on an episode it trained on
+    from csdw_core.errors import DatasetError
+    from csdw_core.pipeline.stages import offline_eval
+
+    trained_on = offline_eval.Params(
+        run_dir=runs[0],
+        dataset=next(work.glob("ingest-*/dataset")),
+        labels=next(work.glob("labels-*/labels.parquet")),
+        weights=next(work.glob("weights-*/weights.parquet")),
+        episodes=(3, 4),
+        setting="csdw",
+    )
+    with pytest.raises(DatasetError, match=r"held-out episodes \[3\] were used to train"):
+        offline_eval.run(trained_on, tmp / "refused")
     names = {f.name for f in report.files}
     assert {
         "my_so101_weights_hist.png",

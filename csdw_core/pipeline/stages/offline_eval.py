@@ -34,7 +34,7 @@ from pydantic import Field
 from csdw_core.pipeline.stages.base import StageParams, StageResult
 
 NAME = "offline_eval"
-CODE = ("policy", "io", "pipeline/stages/offline_eval.py")
+CODE = ("policy", "io", "settings.py", "pipeline/stages/offline_eval.py")
 RESUMABLE = False
 FILE = "errors.parquet"
 TARGETS = ("command", "state")
