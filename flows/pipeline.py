@@ -123,6 +123,9 @@ class MlflowHooks:
         tracker.log_params(self.pipeline_run, flatten(config.model_dump(mode="json")))
         self.task_runs: dict[str, str] = {}
         self.datasets: dict[str, tuple[str, str]] = {}
+        self.offline: dict[tuple[str, str, int], StageResult] = {}
+        self.links: dict[str, str] = {}
+        """Run name -> MLflow UI link of every run ended so far (for the report's page)."""
 
     def _exp(self, task_name: str) -> str:
         return f"csdw/{task_name}"
@@ -203,6 +206,11 @@ class MlflowHooks:
             dataset, digest = self.datasets[task_name]
             t.log_dataset(run, f"{task_name}-demos", dataset, digest, "training")
         t.log_artifact(run, trained.run_dir, "checkpoint")
+        offline = self.offline.pop((task_name, setting, seed), None)
+        if offline is not None:
+            t.log_metrics(run, {f"offline/{k}": v for k, v in offline.metrics().items()})
+            for path in offline.artifacts():
+                t.log_artifact(run, path, "offline")
         if summary is not None:
             metrics = {}
             for stage, s in summary.stages.items():
@@ -215,7 +223,14 @@ class MlflowHooks:
                 for v in e.videos:
                     t.log_artifact(run, v, "eval/videos")
         t.end_run(run)
+        self.links[run_name(setting, short_task(task_name), f"s{seed}")] = t.run_url(run)
         self._advance(f"{setting} {task_name} seed {seed}", trained.seconds)
+
+    def offline_done(self, task_name: str, setting: str, seed: int, result: StageResult) -> None:
+        self.offline[(task_name, setting, seed)] = result
+
+    def run_links(self) -> dict[str, str]:
+        return {"pipeline": self.tracker.run_url(self.pipeline_run), **self.links}
 
     def task_done(self, task_name: str) -> None:
         self.tracker.end_run(self.task_runs.pop(task_name))
@@ -299,7 +314,8 @@ def full_pipeline(config: PipelineConfig = PipelineConfig(profile="small")) -> d
     result = body(config, _flow_run_tags())
     create_markdown_artifact(
         result["markdown"]
-        + f"\n\nMLflow pipeline run: [{result['pipeline_run_id']}]({result['pipeline_run_url']})\n",
+        + f"\n\nMLflow pipeline run: [{result['pipeline_run_id']}]({result['pipeline_run_url']})"
+        + f"\n\nReport page (offline HTML): `{result['report_dir']}/index.html`\n",
         key="csdw-table",
         description="Stage success per task and supervision setting",
     )

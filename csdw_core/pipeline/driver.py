@@ -115,14 +115,17 @@ class Hooks(Protocol):
         evals: list[evaluate.Result],
     ) -> None: ...
 
+    def offline_done(self, task: str, setting: str, seed: int, result: Any) -> None:
+        """A policy's held-out action error (stage ``offline_eval``), just before its policy_done."""
+        ...
+
     def task_done(self, task: str) -> None: ...
 
-    def report_done(self, report: report.Result) -> None: ...
+    def run_links(self) -> dict[str, str]:
+        """Run name -> tracking UI link, for the report's page (asked before the report)."""
+        ...
 
-    # Optional (called when present; NoHooks has both):
-    #   offline_done(task, setting, seed, result: offline_eval.Result) -> None, called for each
-    #     policy just before its policy_done (log result.metrics() on that policy's run);
-    #   run_links() -> dict[str, str], run name -> MLflow run URI, asked before the report.
+    def report_done(self, report: report.Result) -> None: ...
 
 
 class InlineExecutor:
@@ -418,7 +421,7 @@ def drive(config: PipelineConfig, ex: Executor, hooks: Hooks) -> report.Result:
                         task=eval_task, setting=setting, train_seed=seed, trials=summ.trials
                     )
                 )
-            if off is not None and hasattr(hooks, "offline_done"):
+            if off is not None:
                 hooks.offline_done(task, setting, seed, off)
             hooks.policy_done(task, setting, seed, tr, summ, evals)
         note = None
@@ -448,7 +451,7 @@ def drive(config: PipelineConfig, ex: Executor, hooks: Hooks) -> report.Result:
             )
         )
         hooks.task_done(task)
-    links = hooks.run_links() if hasattr(hooks, "run_links") else {}
+    links = hooks.run_links()
     rep = report.run(
         report.Params(
             title=f"Stage success rates ({config.profile} profile)",
