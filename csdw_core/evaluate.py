@@ -134,8 +134,9 @@ def rollout(
     image_keys = policy.config.image_keys
     kw: dict[str, Any] = {}
     if image_keys:
+        # render at the simulator's camera size (the size ``csdw simulate --pixels`` records);
+        # the controller resizes each frame exactly as the training frames were resized
         kw["obs_type"] = "pixels_agent_pos"
-        kw["image_size"] = (policy.config.image_size, policy.config.image_size)
     if video_path is not None:
         kw["render_mode"] = "rgb_array"
         if not image_keys:

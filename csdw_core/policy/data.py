@@ -331,20 +331,34 @@ def load_training_set(
     chunk_size: int,
     episodes: Sequence[int] | None = None,
     image_keys: Sequence[str] = (),
+    image_size: int = 64,
 ) -> TrainingSet:
-    """:func:`build_training_set` over a LeRobot dataset read through ``csdw_core.io.lerobot_io``."""
+    """:func:`build_training_set` over a LeRobot dataset read through ``csdw_core.io.lerobot_io``.
+
+    Camera features in ``image_keys`` (image or video, :mod:`csdw_core.policy.images`) are
+    stored as ``(N, 3, image_size, image_size)`` uint8, the same for every setting.
+    """
     from csdw_core.io import lerobot_io
+    from csdw_core.policy.images import with_camera_frames
 
     root = Path(dataset_root)
     info = lerobot_io.read_info(root)
     features = set(info.features)
-    keys = [OBS_STATE] + [k for k in (OBS_ENV_STATE, *image_keys) if k in features]
+    keys = [OBS_STATE] + [k for k in (OBS_ENV_STATE,) if k in features]
     for key in image_keys:
         if key not in features:
             raise DatasetError(f"the dataset has no image feature {key!r}", file=root, field=key)
     frames = lerobot_io.iter_episode_frames(
         root, keys, episodes=None if episodes is None else list(episodes)
     )
+    if image_keys:
+        frames = with_camera_frames(root, frames, list(image_keys), image_size)
     return build_training_set(
-        frames, labels, weights, setting, chunk_size, episodes=episodes, obs_keys=keys
+        frames,
+        labels,
+        weights,
+        setting,
+        chunk_size,
+        episodes=episodes,
+        obs_keys=[*keys, *image_keys],
     )

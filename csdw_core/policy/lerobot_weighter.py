@@ -14,12 +14,22 @@ return ``(B, H)`` per-target losses from ``forward(batch, reduction="none")``:
 that is the policy-side change, provided for ACT by :func:`act_forward` /
 :func:`patch_act_policy` (ACT's own forward accepts no ``reduction``).
 
-.. warning::
-   LeRobot's update step divides by the weights' sum (a weighted *average*),
-   while the paper's eq. 7 divides by ``B*H`` and does not renormalise (the
-   weights change the overall loss scale as well as its allocation). With
-   LeRobot the CSDW weights therefore only re-allocate supervision between
-   targets. Use :mod:`csdw_core.policy.trainer` for the paper's loss.
+Two losses (``loss=`` / ``--sample_weighting.type``):
+
+``csdw`` (``loss="lerobot"``)
+   LeRobot's own reduction ``sum(w*l) / sum(w)``: a weighted *average*. The
+   paper's eq. 7 divides by ``B*H`` instead and does not renormalise, so this
+   differs from eq. 7 by the per-batch factor ``B*H / sum(w)`` (``1 / mean(w)``
+   over the batch's targets, padding counted as 0): the weights only
+   re-allocate supervision between targets, and the loss scale does not grow
+   with the weights. Works with any policy whose forward returns ``(B, H)``.
+``csdw_eq7`` (``loss="eq7"``, ``csdw_flow`` policy only)
+   The paper's loss exactly: the weighter puts the ``(B, H)`` weights into the
+   batch as ``action_weight`` and returns the single weight ``[EQ7_SCALE]``;
+   the ``csdw_flow`` forward sees ``action_weight`` and returns eq. 7 already
+   reduced, shape ``(1,)``, so LeRobot's step computes
+   ``(L * 1024) / (1024 + 1e-6)``, which is ``L`` exactly in float32 (1024 is a
+   power of two and ``1e-6`` is below half an ulp of 1024), gradients included.
 
 Training an ACT policy with CSDW weights under ``lerobot-train``
 (needs ``lerobot[training]`` for accelerate)::
@@ -29,6 +39,15 @@ Training an ACT policy with CSDW weights under ``lerobot-train``
         --policy.type=act --policy.push_to_hub=false \\
         --sample_weighting.type=csdw --sample_weighting.progress_path=weights.parquet \\
         --output_dir=outputs/act_csdw
+
+For the project's own policy, plain ``lerobot-train`` works once the
+``csdw_flow`` plugin is loaded (it applies :func:`patch_make_sample_weighter`)::
+
+    lerobot-train --policy.discover_packages_path=csdw_core.policy.lerobot_policy \\
+        --policy.type=csdw_flow --policy.push_to_hub=false \\
+        --dataset.repo_id=local/ds --dataset.root=DATASET \\
+        --sample_weighting.type=csdw_eq7 --sample_weighting.progress_path=weights.parquet \\
+        --output_dir=outputs/csdw_flow
 
 which is ``lerobot-train`` with :func:`patch_act_policy` and
 :func:`patch_make_sample_weighter` applied first (``sample_weighting.type=csdw``
@@ -40,6 +59,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import pandas as pd
@@ -49,8 +69,10 @@ from lerobot.utils.sample_weighting import SampleWeighter
 from csdw_core.constants import EPISODE_INDEX, INDEX
 from csdw_core.errors import DatasetError
 from csdw_core.policy.chunks import chunk_positions, chunk_weights
+from csdw_core.policy.modeling import ACTION_IS_PAD, ACTION_WEIGHT
 
-ACTION_IS_PAD = "action_is_pad"
+EQ7_SCALE = 1024.0
+"""The single weight the ``eq7`` mode returns: a power of two far above LeRobot's epsilon."""
 
 
 class CSDWSampleWeighter(SampleWeighter):
@@ -61,6 +83,9 @@ class CSDWSampleWeighter(SampleWeighter):
             ``weight``), covering every frame of the training episodes.
         chunk_size: ``H``, the policy's chunk size.
         device: where the returned weights live.
+        loss: ``"lerobot"``: return the ``(B, H)`` weights (LeRobot's normalised average);
+            ``"eq7"``: put them into the batch as ``action_weight`` and return
+            ``[EQ7_SCALE]`` (the paper's loss, with a forward that reduces eq. 7 itself).
     """
 
     def __init__(
@@ -68,7 +93,11 @@ class CSDWSampleWeighter(SampleWeighter):
         weights: pd.DataFrame | str | Path,
         chunk_size: int,
         device: torch.device | str = "cpu",
+        loss: Literal["lerobot", "eq7"] = "lerobot",
     ) -> None:
+        if loss not in ("lerobot", "eq7"):
+            raise ValueError(f"loss must be 'lerobot' or 'eq7', got {loss!r}")
+        self.loss = loss
         file = None
         if not isinstance(weights, pd.DataFrame):
             from csdw_core.io.weights_io import read_weights
@@ -144,6 +173,11 @@ class CSDWSampleWeighter(SampleWeighter):
             "max_weight": float(valid.max()) if valid.numel() else 0.0,
             "pad_fraction": float(pad.float().mean()),
         }
+        if self.loss == "eq7":
+            ref = batch.get(ACTION_IS_PAD)
+            device = ref.device if isinstance(ref, torch.Tensor) else self.device
+            batch[ACTION_WEIGHT] = w.to(device)
+            return torch.full((1,), EQ7_SCALE, device=self.device), stats
         return w.to(self.device), stats
 
     def get_stats(self) -> dict:
@@ -199,13 +233,25 @@ def patch_make_sample_weighter() -> None:
     original = sw.make_sample_weighter
 
     def make_sample_weighter(config, policy, device, dataset_root=None, dataset_repo_id=None):
-        if config is not None and config.type == "csdw":
+        if config is not None and config.type in ("csdw", "csdw_eq7"):
             path = config.progress_path or (
                 str(Path(dataset_root) / "weights.parquet") if dataset_root else None
             )
             if path is None:
-                raise ValueError("sample_weighting.type=csdw needs progress_path=weights.parquet")
-            return CSDWSampleWeighter(path, chunk_size=policy.config.chunk_size, device=device)
+                raise ValueError(
+                    f"sample_weighting.type={config.type} needs progress_path=weights.parquet"
+                )
+            loss = "lerobot"
+            if config.type == "csdw_eq7":
+                if getattr(policy, "name", None) != "csdw_flow":
+                    raise ValueError(
+                        "sample_weighting.type=csdw_eq7 needs --policy.type=csdw_flow (its forward "
+                        "reduces eq. 7 itself); use type=csdw for other policies"
+                    )
+                loss = "eq7"
+            return CSDWSampleWeighter(
+                path, chunk_size=policy.config.chunk_size, device=device, loss=loss
+            )
         return original(config, policy, device, dataset_root, dataset_repo_id)
 
     make_sample_weighter._csdw = True  # type: ignore[attr-defined]

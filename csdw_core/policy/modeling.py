@@ -33,6 +33,7 @@ from torch import Tensor, nn
 
 from csdw_core.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from csdw_core.policy.configuration import PolicyConfig
+from csdw_core.policy.images import resize_frames
 
 ACTION_IS_PAD = "action_is_pad"
 """Batch key: ``(B, H)`` bool, True for chunk targets past the episode end."""
@@ -114,6 +115,7 @@ class ImageEncoder(nn.Module):
                 size=(self.image_size, self.image_size),
                 mode="bilinear",
                 align_corners=False,
+                antialias=True,
             )
         return self.net(images * 2.0 - 1.0)
 
@@ -249,7 +251,10 @@ class FlowMatchingPolicy(nn.Module):
 def env_observation_to_batch(
     obs: dict[str, Any], config: PolicyConfig, device: torch.device | str = "cpu"
 ) -> dict[str, Tensor]:
-    """Map one gym observation (``agent_pos``, ``environment_state``, ``pixels``) to a batch of 1."""
+    """Map one gym observation (``agent_pos``, ``environment_state``, ``pixels``) to a batch of 1.
+
+    Camera frames go through :func:`csdw_core.policy.images.resize_frames` (the training rule).
+    """
     batch = {OBS_STATE: torch.as_tensor(np.asarray(obs["agent_pos"], dtype=np.float32))[None]}
     if "environment_state" in obs:
         batch[OBS_ENV_STATE] = torch.as_tensor(
@@ -257,8 +262,9 @@ def env_observation_to_batch(
         )[None]
     for key in config.image_keys:
         cam = key.rsplit(".", 1)[-1]
-        img = np.asarray(obs["pixels"][cam])  # (h, w, 3) uint8
-        batch[key] = torch.as_tensor(img).permute(2, 0, 1)[None].float() / 255.0
+        # (h, w, 3) uint8 -> (1, 3, S, S) uint8, resized exactly as the training frames
+        img = resize_frames(np.asarray(obs["pixels"][cam])[None], config.image_size)
+        batch[key] = torch.from_numpy(img).float() / 255.0
     return {k: v.to(device) for k, v in batch.items()}
 
 

@@ -436,6 +436,7 @@ def train(
         cfg.policy.chunk_size,
         episodes=episodes,
         image_keys=cfg.policy.image_keys,
+        image_size=cfg.policy.image_size,
     )
     meta = {
         "dataset_root": str(dataset_root),

@@ -1,0 +1,128 @@
+"""Convert a project policy (``RUN_DIR/policy``, format ``csdw-flow-policy/1``) to LeRobot's layout.
+
+Output directory (what ``CsdwFlowPolicy.from_pretrained`` / ``lerobot-eval --policy.path``
+read)::
+
+    config.json                                   CsdwFlowConfig (type csdw_flow, features)
+    model.safetensors                             weights (normalisation buffers = identity)
+    policy_preprocessor.json + *.safetensors      normalise with the training split's stats
+    policy_postprocessor.json + *.safetensors     unnormalise the action
+    csdw_source.json                              the converted policy dir and its format
+
+The project's model normalises inside the network; LeRobot normalises in the processors.
+The converter moves the statistics into the processors and sets the model's buffers to
+identity, so both compute the same chunk for the same observation and noise.
+
+``python -m csdw_core.policy.lerobot_policy.convert RUN_DIR [OUT]`` (default
+``RUN_DIR/lerobot_policy``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import torch
+from lerobot.configs import FeatureType, PolicyFeature
+
+from csdw_core.constants import ACTION, OBS_ENV_STATE, OBS_STATE
+from csdw_core.errors import CsdwError
+from csdw_core.io.atomic import atomic_dir
+from csdw_core.policy.checkpoint import FORMAT, CheckpointError, load_policy
+from csdw_core.policy.lerobot_policy.configuration_csdw_flow import CsdwFlowConfig
+from csdw_core.policy.lerobot_policy.modeling_csdw_flow import CsdwFlowPolicy
+from csdw_core.policy.lerobot_policy.processor_csdw_flow import (
+    make_csdw_flow_pre_post_processors,
+)
+from csdw_core.policy.modeling import FlowMatchingPolicy
+
+LEROBOT_POLICY_DIR = "lerobot_policy"
+"""Default name of the converted policy inside a run directory."""
+SOURCE_FILE = "csdw_source.json"
+
+
+def _features(policy: FlowMatchingPolicy) -> tuple[dict, dict]:
+    cfg = policy.config
+    inputs = {OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(policy.state_dim,))}
+    if policy.env_dim:
+        inputs[OBS_ENV_STATE] = PolicyFeature(type=FeatureType.ENV, shape=(policy.env_dim,))
+    for key in cfg.image_keys:
+        inputs[key] = PolicyFeature(
+            type=FeatureType.VISUAL, shape=(3, cfg.image_size, cfg.image_size)
+        )
+    outputs = {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(policy.action_dim,))}
+    return inputs, outputs
+
+
+def to_lerobot(policy: FlowMatchingPolicy, device: str = "cpu") -> tuple[CsdwFlowPolicy, dict]:
+    """``(CsdwFlowPolicy, dataset_stats)`` computing the same chunks as ``policy``."""
+    inputs, outputs = _features(policy)
+    config = CsdwFlowConfig.from_policy_config(
+        policy.config,
+        input_features=inputs,
+        output_features=outputs,
+        device=device,
+        push_to_hub=False,
+    )
+    out = CsdwFlowPolicy(config)
+    identity = out.model.state_dict()
+    state = policy.state_dict()
+    buffers = {name for name, _ in policy.named_buffers()}
+    out.model.load_state_dict(
+        {k: (identity[k] if k in buffers else v.detach().cpu()) for k, v in state.items()},
+        strict=True,
+    )
+    stats = {
+        key: {
+            "mean": torch.tensor(v["mean"], dtype=torch.float32),
+            "std": torch.tensor(v["std"], dtype=torch.float32),
+        }
+        for key, v in policy.stats.features.items()
+        if key in inputs or key in outputs
+    }
+    return out.to(device).eval(), stats
+
+
+def export_lerobot_policy(
+    policy_dir: str | Path, out_dir: str | Path, *, overwrite: bool = False
+) -> Path:
+    """Write the LeRobot form of the project policy in ``policy_dir`` to ``out_dir`` (atomically)."""
+    src = Path(policy_dir)
+    policy = load_policy(src, "cpu")
+    lerobot_policy, stats = to_lerobot(policy)
+    pre, post = make_csdw_flow_pre_post_processors(lerobot_policy.config, stats)
+    with atomic_dir(out_dir, overwrite=overwrite) as tmp:
+        lerobot_policy.save_pretrained(tmp)
+        pre.save_pretrained(tmp)
+        post.save_pretrained(tmp)
+        (tmp / SOURCE_FILE).write_text(
+            json.dumps({"source": str(src.resolve()), "format": FORMAT}, indent=2)
+        )
+    return Path(out_dir)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m csdw_core.policy.lerobot_policy.convert", description=__doc__.split("\n")[0]
+    )
+    parser.add_argument(
+        "run_dir", type=Path, help="a training run (RUN_DIR/policy) or a policy dir"
+    )
+    parser.add_argument("out", type=Path, nargs="?", help="default RUN_DIR/lerobot_policy")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    args = parser.parse_args(argv)
+    src = args.run_dir / "policy" if (args.run_dir / "policy").is_dir() else args.run_dir
+    out = args.out or args.run_dir / LEROBOT_POLICY_DIR
+    try:
+        export_lerobot_policy(src, out, overwrite=args.overwrite)
+    except (CsdwError, CheckpointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
