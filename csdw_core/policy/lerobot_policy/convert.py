@@ -103,6 +103,25 @@ def export_lerobot_policy(
     return Path(out_dir)
 
 
+def load_lerobot_policy(path: str | Path, device: str = "cpu"):
+    """``(CsdwFlowPolicy, preprocessor, postprocessor)`` from a LeRobot policy directory or a
+    project policy / run directory (converted in memory)."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    d = Path(path)
+    project = d / "policy" if (d / "policy" / "stats.json").is_file() else d
+    if (project / "stats.json").is_file():
+        policy, stats = to_lerobot(load_policy(project, device), device)
+        pre, post = make_csdw_flow_pre_post_processors(policy.config, stats)
+        return policy, pre, post
+    if not (d / "config.json").is_file():
+        raise CheckpointError(f"{d} holds no LeRobot or project policy", file=d)
+    policy = CsdwFlowPolicy.from_pretrained(d)
+    policy.to(device)
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(d))
+    return policy, pre, post
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m csdw_core.policy.lerobot_policy.convert", description=__doc__.split("\n")[0]
