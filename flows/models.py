@@ -56,11 +56,14 @@ class CsdwPolicyModel(mlflow.pyfunc.PythonModel):
 
         self.policy, self.pre, self.post = load_lerobot_policy(context.artifacts[LEROBOT_ARTIFACT])
 
-    def predict(self, context, model_input: dict[str, np.ndarray], params=None) -> np.ndarray:
+    def predict(self, context, model_input, params=None):
+        """``model_input``: feature -> ``(B, ...)`` array; returns the ``(B, H, D)`` float32 chunk."""
         import torch
 
         seed = int((params or {}).get("seed", 0))
-        batch = {k: torch.as_tensor(np.asarray(v, dtype=np.float32)) for k, v in model_input.items()}
+        batch = {
+            k: torch.as_tensor(np.asarray(v, dtype=np.float32)) for k, v in model_input.items()
+        }
         batch = self.pre(batch)
         chunk = self.policy.predict_action_chunk(
             batch, generator=torch.Generator().manual_seed(seed)

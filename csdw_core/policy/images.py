@@ -37,7 +37,7 @@ def resize_frames(frames: np.ndarray | torch.Tensor, size: int) -> np.ndarray:
 
     uint8 input is read as 0..255, float input as [0, 1]. Bilinear, antialiased.
     """
-    x = torch.as_tensor(np.asarray(frames))
+    x = torch.from_numpy(np.array(frames))  # a copy: decoded buffers may be read-only
     if x.ndim != 4:
         raise ValueError(f"frames must be (N, H, W, 3) or (N, 3, H, W), got {tuple(x.shape)}")
     if x.shape[-1] == 3 and x.shape[1] != 3:

@@ -18,7 +18,7 @@ import pytest
 import torch
 from conftest import synth_episodes
 
-from csdw_core.constants import ACTION, OBS_ENV_STATE, OBS_STATE
+from csdw_core.constants import OBS_ENV_STATE, OBS_STATE
 from csdw_core.policy.configuration import PolicyConfig, TrainConfig
 from csdw_core.policy.data import build_training_set
 from csdw_core.policy.loss import weighted_flow_loss
@@ -104,7 +104,7 @@ def _lerobot_policy(tmp_path):
     result, ts = _train(tmp_path)
     from csdw_core.policy.checkpoint import load_policy
 
-    policy, stats = to_lerobot(load_policy(result.policy_dir))
+    policy, _ = to_lerobot(load_policy(result.policy_dir))
     return policy, ts
 
 
@@ -165,12 +165,25 @@ def test_lerobot_update_policy_takes_the_chosen_loss(tmp_path, loss):
 
     optimizer = torch.optim.SGD(policy.parameters(), lr=0.1)
     metrics = MetricsTracker(
-        8, 1, 1, {"loss": AverageMeter("loss"), "grad_norm": AverageMeter("gn"),
-                  "lr": AverageMeter("lr"), "update_s": AverageMeter("s")}
+        8,
+        1,
+        1,
+        {
+            "loss": AverageMeter("loss"),
+            "grad_norm": AverageMeter("gn"),
+            "lr": AverageMeter("lr"),
+            "update_s": AverageMeter("s"),
+        },
     )
     torch.manual_seed(3)
-    metrics, out = update_policy(
-        metrics, policy, dict(batch), optimizer, 0.0, Accelerator(cpu=True), sample_weighter=weighter
+    metrics, _ = update_policy(
+        metrics,
+        policy,
+        dict(batch),
+        optimizer,
+        0.0,
+        Accelerator(cpu=True),
+        sample_weighter=weighter,
     )
     assert metrics.loss.val == pytest.approx(want, rel=1e-6)
     if loss == "eq7":
@@ -182,10 +195,10 @@ def test_lerobot_update_policy_takes_the_chosen_loss(tmp_path, loss):
 def test_eq7_weighting_refused_for_other_policies():
     from types import SimpleNamespace
 
+    import lerobot.utils.sample_weighting as sw
     from lerobot.utils.sample_weighting import SampleWeightingConfig
 
     import csdw_core.policy.lerobot_policy  # noqa: F401  (patches make_sample_weighter)
-    import lerobot.utils.sample_weighting as sw
 
     act = SimpleNamespace(name="act", config=SimpleNamespace(chunk_size=H))
     with pytest.raises(ValueError, match="csdw_flow"):
@@ -232,7 +245,58 @@ def test_lerobot_eval_runs_a_trained_policy_on_the_csdw_env(tmp_path):
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
     info = json.loads((out / "eval_info.json").read_text())
-    overall = info.get("overall", info)
-    assert overall["n_episodes"] == 1
-    per = info["per_task"][0]["metrics"] if "per_task" in info else None
-    assert per is None or len(per["sum_rewards"]) == 1
+    assert info["overall"]["n_episodes"] == 1
+    assert info["per_task"][0]["task_group"] == "csdw"
+    assert len(info["per_task"][0]["metrics"]["successes"]) == 1
+
+
+@pytest.mark.slow
+def test_lerobot_train_trains_csdw_flow_with_camera_and_eq7_weights(tmp_path):
+    """Plain ``lerobot-train --policy.type=csdw_flow`` on a rendered dataset with CSDW weights."""
+    import re
+
+    from policy_fixtures import CAMERA, make_rendered_dataset
+
+    from csdw_core.policy.lerobot_policy.convert import load_lerobot_policy
+
+    root, _, weights, _ = make_rendered_dataset(tmp_path / "ds", episodes=2, steps=10)
+    weights_file = _weights_file(tmp_path, weights)
+    out = tmp_path / "train"
+    cmd = [
+        str(Path(sys.executable).parent / "lerobot-train"),
+        f"--policy.discover_packages_path={PLUGIN}",
+        "--policy.type=csdw_flow",
+        "--policy.push_to_hub=false",
+        "--policy.device=cpu",
+        f"--policy.chunk_size={H}",
+        "--policy.n_action_steps=2",
+        "--policy.hidden_dim=32",
+        "--policy.image_size=24",
+        "--dataset.repo_id=local/ds",
+        f"--dataset.root={root}",
+        "--sample_weighting.type=csdw_eq7",
+        f"--sample_weighting.progress_path={weights_file}",
+        f"--output_dir={out}",
+        "--steps=3",
+        "--batch_size=4",
+        "--num_workers=0",
+        "--log_freq=1",
+        "--save_freq=3",
+        "--wandb.enable=false",
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, log[-3000:]
+    assert "Creating sample weighter: csdw_eq7" in log
+    means = [float(m) for m in re.findall(r"sample_weight_mean_weight:([0-9.]+)", log)]
+    assert len(means) == 3 and all(m > 1.0 for m in means)  # weights are 1 + score
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    policy, pre, post = load_lerobot_policy(ckpt)
+    assert policy.config.type == "csdw_flow" and list(policy.config.image_features) == [CAMERA]
+    obs = {
+        "observation.state": torch.zeros(1, 14),
+        "observation.environment_state": torch.zeros(1, 14),
+        CAMERA: torch.full((1, 3, 48, 64), 0.5),
+    }
+    chunk = post(policy.predict_action_chunk(pre(obs)))
+    assert chunk.shape == (1, H, 14) and torch.isfinite(chunk).all()
