@@ -10,4 +10,8 @@ Public API:
 * :func:`~csdw_core.policy.trainer.train`, :func:`~csdw_core.policy.trainer.fit` -> ``TrainResult``
 * :func:`~csdw_core.policy.checkpoint.load_policy`, :func:`~csdw_core.policy.checkpoint.save_policy`
 * :class:`~csdw_core.policy.lerobot_weighter.CSDWSampleWeighter` (imports lerobot; import it directly)
+* :mod:`csdw_core.policy.lerobot_policy`: the policy as the LeRobot plugin ``csdw_flow``
+  (config / modeling / processor, :func:`~csdw_core.policy.lerobot_policy.convert.export_lerobot_policy`
+  for a run's ``policy/``; imports lerobot)
+* :func:`~csdw_core.policy.images.resize_frames`: the one camera-frame rule of training and rollouts
 """
