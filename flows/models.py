@@ -75,15 +75,14 @@ def _client(client_or_tracker) -> MlflowClient:
     return getattr(client_or_tracker, "client", client_or_tracker)
 
 
-def _input_example(policy) -> dict[str, np.ndarray]:
-    """One observation (batch of 1) at the training split's mean, images mid-grey."""
-    cfg = policy.config
+def _input_example(policy, means: dict[str, list[float]]) -> dict[str, np.ndarray]:
+    """One observation (batch of 1): the training split's mean vectors, images mid-grey."""
     example: dict[str, np.ndarray] = {}
-    for key, ft in cfg.input_features.items():
+    for key, ft in policy.config.input_features.items():
         if ft.type.value == "VISUAL":
             example[key] = np.full((1, *ft.shape), 0.5, dtype=np.float32)
         else:
-            example[key] = np.zeros((1, *ft.shape), dtype=np.float32)
+            example[key] = np.asarray(means[key], dtype=np.float32).reshape(1, *ft.shape)
     return example
 
 
@@ -118,13 +117,15 @@ def log_policy_model(
 
     from csdw_core.evaluate import policy_dir_of
     from csdw_core.policy.lerobot_policy.convert import export_lerobot_policy, load_lerobot_policy
+    from csdw_core.policy.modeling import NormStats
 
     client = _client(client_or_tracker)
     policy_dir = policy_dir_of(run_dir)
     with tempfile.TemporaryDirectory(prefix="csdw-model-") as tmp:
         lerobot_dir = export_lerobot_policy(policy_dir, Path(tmp) / LEROBOT_ARTIFACT)
         policy, pre, post = load_lerobot_policy(lerobot_dir)
-        example = _input_example(policy)
+        stats = NormStats.from_json((policy_dir / "stats.json").read_text())
+        example = _input_example(policy, {k: v["mean"] for k, v in stats.features.items()})
         batch = pre({k: torch.from_numpy(v) for k, v in example.items()})
         chunk = policy.predict_action_chunk(batch, generator=torch.Generator().manual_seed(seed))
         output = post(chunk).cpu().numpy().astype(np.float32)

@@ -18,7 +18,7 @@ import pytest
 import torch
 from conftest import synth_episodes
 
-from csdw_core.constants import OBS_ENV_STATE, OBS_STATE
+from csdw_core.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from csdw_core.policy.configuration import PolicyConfig, TrainConfig
 from csdw_core.policy.data import build_training_set
 from csdw_core.policy.loss import weighted_flow_loss
@@ -96,6 +96,35 @@ def test_converted_run_loads_through_lerobot_factory_and_matches(tmp_path):
     # a second conversion into the same place is refused, --overwrite replaces it
     assert convert_main([str(result.out_dir)]) == 2
     assert convert_main([str(result.out_dir), "--overwrite"]) == 0
+
+
+def test_convert_refuses_a_directory_without_a_policy(tmp_path, capsys):
+    from csdw_core.policy.lerobot_policy.convert import main as convert_main
+
+    (tmp_path / "run").mkdir()
+    assert convert_main([str(tmp_path / "run")]) == 2
+    assert "error" in capsys.readouterr().err
+    assert not (tmp_path / "run" / "lerobot_policy").exists()
+
+
+def test_processor_stats_get_the_std_floor():
+    from lerobot.configs import FeatureType, PolicyFeature
+
+    from csdw_core.policy.lerobot_policy import CsdwFlowConfig
+    from csdw_core.policy.lerobot_policy.processor_csdw_flow import floor_stats
+
+    cfg = CsdwFlowConfig(
+        device="cpu",
+        input_features={OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(2,))},
+        output_features={ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(2,))},
+    )
+    stats = {
+        OBS_STATE: {"mean": np.zeros(2), "std": np.array([0.0, 2.0])},
+        ACTION: {"mean": np.zeros(2), "std": np.array([1e-9, 0.5])},
+    }
+    out = floor_stats(cfg, stats)
+    torch.testing.assert_close(out[OBS_STATE]["std"], torch.tensor([cfg.std_floor, 2.0]))
+    torch.testing.assert_close(out[ACTION]["std"], torch.tensor([cfg.std_floor, 0.5]))
 
 
 def _lerobot_policy(tmp_path):
