@@ -29,6 +29,7 @@ from csdw_core.pipeline import driver
 from csdw_core.pipeline.config import PipelineConfig
 from csdw_core.pipeline.stages.base import StageParams, StageResult
 from csdw_core.pipeline.store import flatten
+from flows.models import log_policy_model, register_best
 from flows.progress import RunProgress
 from flows.tracking import PIPELINE_EXPERIMENT, Tracker, git_commit, run_name, short_task
 
@@ -124,6 +125,8 @@ class MlflowHooks:
         self.task_runs: dict[str, str] = {}
         self.datasets: dict[str, tuple[str, str]] = {}
         self.offline: dict[tuple[str, str, int], StageResult] = {}
+        self.rates: dict[str, list[tuple[str, str, float]]] = {}
+        """Per task: (run id, setting, final-stage rate) of each evaluated policy."""
         self.links: dict[str, str] = {}
         """Run name -> MLflow UI link of every run ended so far (for the report's page)."""
 
@@ -202,9 +205,18 @@ class MlflowHooks:
             {f"train/{k}": v for k, v in trained.metrics().items()}
             | {"train/wall_time_s": trained.seconds},
         )
-        if task_name in self.datasets:
-            dataset, digest = self.datasets[task_name]
-            t.log_dataset(run, f"{task_name}-demos", dataset, digest, "training")
+        dataset, digest = self.datasets.get(task_name, (None, "unknown"))
+        # the policy as an MLflow model (pyfunc: observation -> action chunk), with its dataset
+        log_policy_model(
+            t,
+            run,
+            trained.run_dir,
+            f"{task_name}-demos",
+            digest,
+            dataset_source=dataset,
+            task=task_name,
+            setting=setting,
+        )
         t.log_artifact(run, trained.run_dir, "checkpoint")
         offline = self.offline.pop((task_name, setting, seed), None)
         if offline is not None:
@@ -217,6 +229,9 @@ class MlflowHooks:
                 for k in ("rate", "ci_low", "ci_high", "trials", "successes"):
                     metrics[f"eval/{stage}/{k}"] = s[k]
             t.log_metrics(run, metrics)
+            if summary.stages:  # stages in task order: the last is the task's success
+                rate = summary.stages[list(summary.stages)[-1]]["rate"]
+                self.rates.setdefault(task_name, []).append((run, setting, rate))
             for path in summary.artifacts():
                 t.log_artifact(run, path, "eval")
             for e in evals:
@@ -233,6 +248,9 @@ class MlflowHooks:
         return {"pipeline": self.tracker.run_url(self.pipeline_run), **self.links}
 
     def task_done(self, task_name: str) -> None:
+        rates = self.rates.pop(task_name, [])
+        if rates:  # the best setting's policy becomes version N of model csdw-<task>, alias best
+            register_best(self.tracker, task_name, rates)
         self.tracker.end_run(self.task_runs.pop(task_name))
 
     def report_done(self, report) -> None:

@@ -188,6 +188,13 @@ def test_flow_logs_parent_and_child_runs(harness, mlflow_uri, tmp_path):
     assert set(summary) == {"state", "command", "hybrid", "csdw"}
     assert "cable_insertion/full_insertion/rate" in summary["csdw"].data.metrics
     assert "package_transfer/placement/ci_high" in summary["state"].data.metrics
+    # every policy is an MLflow model; the best setting per task is registered (alias "best")
+    for task in ("cable_insertion", "package_transfer"):
+        for run in _runs(client, f"csdw/{task}"):
+            if "csdw.setting" in run.data.tags:
+                assert run.data.tags["csdw.model_uri"] == f"runs:/{run.info.run_id}/policy_model"
+        best = client.get_model_version_by_alias(f"csdw-{task}", "best")
+        assert best.tags["setting"] in {"state", "command", "hybrid", "csdw"}
 
 
 def test_bad_parameters_are_rejected_naming_the_field(harness):
