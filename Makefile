@@ -17,8 +17,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.synced
 PROFILE ?= quick
+TEAM_STATE ?= .state/team
 
-.PHONY: help setup test test-fast lint format bench run serve down reproduce-table1 schemas clean
+.PHONY: help setup test test-fast lint format bench run serve down team-up team-down reproduce-table1 schemas clean
 
 help:  ## list the targets
 	@grep -E '^[a-z0-9-]+:.*##' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s $$'\t'
@@ -58,6 +59,13 @@ serve: $(STAMP)  ## start Prefect + MLflow servers on 127.0.0.1 and serve csdw/f
 
 down:  ## stop what `make serve` started
 	$(BIN)/python -m flows.services down --state .state/serve
+
+team-up: $(STAMP)  ## the team stack without Docker: Postgres, SeaweedFS S3, MLflow, Prefect server + worker (TEAM_STATE=.state/team)
+	$(UV) sync --frozen --extra team
+	$(BIN)/python -m flows.team up --state $(TEAM_STATE)
+
+team-down:  ## stop what `make team-up` started and check that nothing still listens
+	$(BIN)/python -m flows.team down --state $(TEAM_STATE)
 
 reproduce-table1: $(STAMP)  ## Table 1 in simulation: PROFILE=quick (default, < 45 min) or full
 	$(BIN)/python -m flows.run --profile $(PROFILE) --report-dir reports/table1-$(PROFILE)

@@ -47,12 +47,22 @@ TASKS = {
 
 
 def make_task_runner(config: PipelineConfig):
-    """The task runner the config asks for: threads, processes, or a local Dask cluster."""
+    """The task runner the config asks for: threads, processes, or Dask.
+
+    ``runner: dask`` starts a local Dask cluster of ``max_workers`` processes, or,
+    when ``CSDW_DASK_SCHEDULER`` is set (``tcp://host:8786``), uses that existing
+    scheduler and its workers (a team's shared cluster).
+    """
     if config.runner == "process":
         return ProcessPoolTaskRunner(max_workers=config.max_workers)
     if config.runner == "dask":
+        import os
+
         from prefect_dask import DaskTaskRunner
 
+        address = os.environ.get("CSDW_DASK_SCHEDULER")
+        if address:
+            return DaskTaskRunner(address=address)
         return DaskTaskRunner(
             cluster_kwargs={
                 "n_workers": config.max_workers,

@@ -127,7 +127,8 @@ def spawn(
     cwd: str | Path | None = None,
 ) -> int:
     """Start ``cmd`` in its own session, log to ``<state>/<name>.log``, record its PID file."""
-    with (state / f"{name}.log").open("ab") as log:
+    fd = os.open(state / f"{name}.log", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
+    with os.fdopen(fd, "ab") as log:
         proc = subprocess.Popen(
             cmd,
             stdout=log,

@@ -291,7 +291,7 @@ def _start_postgres(state: Path, ports, creds, env, timeout: float) -> None:
 
 def _start_seaweedfs(state: Path, ports, creds, env, timeout: float) -> None:
     root = state / "s3"
-    root.mkdir(exist_ok=True)
+    root.mkdir(mode=0o700, exist_ok=True)
     identities = {
         "identities": [
             {
@@ -556,8 +556,12 @@ def down(state: Path, timeout: float = 30.0) -> dict:
     state = state.resolve()
     stopped = []
     signals = {"postgres": signal.SIGINT}  # postgres: SIGINT is its "fast" shutdown
+    # SeaweedFS has shut its volume server down (data synced) within a second of SIGTERM,
+    # then keeps its HTTP listeners draining for ~15 s: SIGKILL it after 5.
+    grace = {"seaweedfs": min(timeout, 5.0)}
     for name in reversed(NAMES):
-        if stop(state, name, sig=signals.get(name, signal.SIGTERM), timeout=timeout):
+        sig = signals.get(name, signal.SIGTERM)
+        if stop(state, name, sig=sig, timeout=grace.get(name, timeout)):
             stopped.append(name)
     left: list[int] = []
     if (state / "ports.json").exists():
