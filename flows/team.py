@@ -36,6 +36,7 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from flows.services import (
@@ -448,11 +449,25 @@ def _start_worker(state: Path, ports, creds, env, timeout: float) -> None:
         cwd=REPO,
     )
 
+    # The worker creates its pool on start; the deployment needs only the pool.
+    wait_until(
+        lambda: _api(cli, "GET", f"/work_pools/{POOL}") is not None,
+        timeout,
+        "worker",
+        state,
+        f"work pool {POOL} created",
+        poll=0.5,
+    )
+
+
+def _wait_worker_online(state: Path, timeout: float) -> None:
+    cli = client_env(state)
+
     def online() -> bool:
         workers = _api(cli, "POST", f"/work_pools/{POOL}/workers/filter", {})
         return any(w.get("status") == "ONLINE" for w in workers)
 
-    wait_until(online, timeout, "worker", state, f"a worker ONLINE in pool {POOL}", poll=1.0)
+    wait_until(online, timeout, "worker", state, f"a worker ONLINE in pool {POOL}", poll=0.5)
 
 
 def _register_deployment(state: Path, env: dict[str, str], timeout: float) -> None:
@@ -482,6 +497,9 @@ def _register_deployment(state: Path, env: dict[str, str], timeout: float) -> No
         )
     _api(cli, "GET", f"/deployments/name/{DEPLOYMENT}")
 
+
+PHASES = (("postgres", "seaweedfs"), ("mlflow", "prefect"), ("worker",))
+"""Start-up order: each phase needs the ones before it (Postgres for the servers, ...)."""
 
 STARTERS = {
     "postgres": _start_postgres,
@@ -518,12 +536,21 @@ def up(state: Path, timeout: float = 180.0) -> dict:
     check_ports_free({p: ports[p] for n in todo for p in SERVICE_PORTS[n]})
     timings: dict[str, float] = {}
     t_all = time.monotonic()
-    for name in todo:
+
+    def start(name: str) -> None:
         t0 = time.monotonic()
         STARTERS[name](state, ports, creds, env, timeout)
         timings[name] = round(time.monotonic() - t0, 2)
+
+    # Servers of one phase depend only on earlier phases: start them side by side.
+    for phase in PHASES:
+        names = [n for n in phase if n in todo]
+        with ThreadPoolExecutor(max_workers=max(len(names), 1)) as pool:
+            for future in [pool.submit(start, n) for n in names]:
+                future.result()
     t0 = time.monotonic()
     _register_deployment(state, env, timeout)
+    _wait_worker_online(state, timeout)
     timings["deployment"] = round(time.monotonic() - t0, 2)
     timings["total"] = round(time.monotonic() - t_all, 2)
     cli = client_env(state)

@@ -101,7 +101,14 @@ def _create_run(ports: Ports, info: dict, parameters: dict) -> tuple[int, bytes,
     status, _, body = _request(
         p, "POST", f"/api/deployments/{dep}/create_flow_run", auth, {"parameters": parameters}
     )
-    flt = {"deployments": {"id": {"any_": [dep]}}}
+    if status == 201:  # accepted after all: cancel it before the serving process starts it
+        run = json.loads(body)["id"]
+        cancel = {"state": {"type": "CANCELLED", "name": "Cancelled"}, "force": True}
+        _request(p, "POST", f"/api/flow_runs/{run}/set_state", auth, cancel)
+    flt = {
+        "deployments": {"id": {"any_": [dep]}},
+        "flow_runs": {"state": {"type": {"not_any_": ["CANCELLED"]}}},
+    }
     _, _, runs = _request(p, "POST", "/api/flow_runs/filter", auth, flt)
     return status, body, len(json.loads(runs))
 

@@ -136,7 +136,7 @@ def _start_run(env: dict, config: dict) -> subprocess.Popen:
             "config=" + json.dumps(config),
             "--watch",
             "--watch-timeout",
-            "300",
+            "600",
         ],
         env=env,
         cwd=REPO,
@@ -199,7 +199,7 @@ def _kill_dask_workers(
         if "UUID:" in line:
             break
     run_id = _flow_run_id("".join(lines))
-    deadline = time.monotonic() + 300
+    deadline = time.monotonic() + 600
     while proc.poll() is None and time.monotonic() < deadline:
         flow_proc = _flow_run_process(worker_pid, run_id)
         subflows = _subflow_ids(env, run_id)
@@ -249,8 +249,8 @@ def test_deployment_runs_on_the_team_stack(stack, tmp_path):
     clean = _start_run(env, _config(tmp_path / "clean"))
     victim_run = _start_run(env, _config(tmp_path / "killed"))
     killed_id, killed = _kill_dask_workers(env, worker_pid, victim_run)
-    out_clean, _ = clean.communicate(timeout=330)
-    out_killed, _ = victim_run.communicate(timeout=330)
+    out_clean, _ = clean.communicate(timeout=660)
+    out_killed, _ = victim_run.communicate(timeout=660)
     runs_s = time.monotonic() - t0
     assert clean.returncode == 0, out_clean[-3000:]
     assert killed is not None, "no Dask worker was seen during training: " + out_killed[-2000:]

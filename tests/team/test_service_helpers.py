@@ -1,0 +1,61 @@
+"""Process and secret helpers of flows.services (no servers started)."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import stat
+
+import pytest
+
+from flows.services import (
+    ServiceError,
+    check_ports_free,
+    load_or_create_secrets,
+    read_pid,
+    write_env_sh,
+)
+
+
+def test_a_taken_port_is_refused_naming_port_and_holder():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        with pytest.raises(ServiceError) as info:
+            check_ports_free({"prefect": port})
+    msg = str(info.value)
+    assert f"prefect port {port}" in msg
+    assert f"pid {os.getpid()}" in msg or "another process" in msg
+
+
+def test_secrets_are_generated_once_private_and_reused(tmp_path):
+    path = tmp_path / "secrets.json"
+    first = load_or_create_secrets(path, ["a", "b"])
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert len(first["a"]) >= 24 and first["a"] != first["b"]
+    assert load_or_create_secrets(path, ["a", "b"]) == first
+    more = load_or_create_secrets(path, ["a", "c"])
+    assert more["a"] == first["a"] and more["c"]
+    path.chmod(0o644)
+    with pytest.raises(ServiceError, match="readable by others"):
+        load_or_create_secrets(path, ["a"])
+
+
+def test_env_sh_is_private_and_shell_quoted(tmp_path):
+    path = tmp_path / "env.sh"
+    write_env_sh(path, {"A": "x y", "B": "it's"})
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert path.read_text() == "export A='x y'\nexport B='it'\"'\"'s'\n"
+
+
+def test_a_pid_file_of_a_reused_pid_is_not_ours(tmp_path):
+    (tmp_path / "me.pid").write_text(json.dumps({"pid": os.getpid(), "create_time": 1.0}))
+    assert read_pid(tmp_path, "me") is None
+    import psutil
+
+    created = psutil.Process().create_time()
+    (tmp_path / "me.pid").write_text(json.dumps({"pid": os.getpid(), "create_time": created}))
+    assert read_pid(tmp_path, "me") == os.getpid()
+    assert read_pid(tmp_path, "absent") is None
