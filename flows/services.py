@@ -165,7 +165,9 @@ def read_pid(state: Path, name: str) -> int | None:
     if not pid or not alive(pid):
         return None
     created = record.get("create_time")
-    if created is not None and abs(psutil.Process(pid).create_time() - float(created)) > 1.0:
+    # psutil derives start times from the kernel's boot time, which some VMs and
+    # containers report with a second or two of jitter: allow 10 s.
+    if created is not None and abs(psutil.Process(pid).create_time() - float(created)) > 10.0:
         return None  # the PID was reused by an unrelated process
     return pid
 

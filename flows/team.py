@@ -39,6 +39,8 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import psutil
+
 from flows.services import (
     AUTH_USER,
     HOST,
@@ -578,6 +580,37 @@ def _seaweed_sockets(ports: dict[str, int]) -> list[Path]:
     ]
 
 
+def _stop_strays(state: Path, timeout: float) -> list[str]:
+    """Processes of this stack whose PID file was lost: their command line or
+    ``PREFECT_HOME`` names the state directory (SIGTERM, then SIGKILL)."""
+    marks = (str(state), str(state / "prefect-home"))
+    found = []
+    me = psutil.Process()
+    skip = {me.pid, *(a.pid for a in me.parents())}  # `make team-down TEAM_STATE=...` and us
+    for p in psutil.process_iter(["pid", "cmdline"]):
+        if p.pid in skip:
+            continue
+        try:
+            cmd = " ".join(p.info["cmdline"] or [])
+            home = p.environ().get("PREFECT_HOME", "") if str(state) not in cmd else ""
+        except psutil.Error:
+            continue
+        if str(state) in cmd or home in marks[1:]:
+            found.append(p)
+    for p in found:
+        try:
+            p.terminate()
+        except psutil.Error:
+            pass
+    _, left = psutil.wait_procs(found, timeout=min(timeout, 10.0))
+    for p in left:
+        try:
+            p.kill()
+        except psutil.Error:
+            pass
+    return [f"stray pid {p.pid}" for p in found]
+
+
 def down(state: Path, timeout: float = 30.0) -> dict:
     """Stop everything (reverse order, whole process trees); report what is still listening."""
     state = state.resolve()
@@ -590,6 +623,7 @@ def down(state: Path, timeout: float = 30.0) -> dict:
         sig = signals.get(name, signal.SIGTERM)
         if stop(state, name, sig=sig, timeout=grace.get(name, timeout)):
             stopped.append(name)
+    stopped += _stop_strays(state, timeout)
     left: list[int] = []
     if (state / "ports.json").exists():
         ports = _ports(state)

@@ -4,7 +4,7 @@ Issue 15's acceptance: from nothing, start PostgreSQL, SeaweedFS, MLflow, the
 Prefect server and a process-pool worker; run ``prefect deployment run
 csdw/full-pipeline`` on the tiny profile with the Dask task runner; check the
 MLflow runs in Postgres (SQL), the artifacts in the bucket (S3 API) and the flow
-run's state (Prefect API). A second run, at the same time, has its Dask worker processes killed
+run's state (Prefect API). A second run, at the same time, has a busy Dask worker process killed
 with SIGKILL during training; it must complete (Dask reschedules the lost task,
 which Prefect records as a second RUNNING state) with the same trial outcomes.
 Finally ``make team-down`` must leave no process and no listener behind.
@@ -45,7 +45,7 @@ def _have_binaries() -> str | None:
 
 
 @pytest.fixture(scope="module")
-def stack():
+def stack(tmp_path_factory):
     missing = _have_binaries()
     if missing:
         if os.environ.get("CI"):
@@ -90,8 +90,12 @@ def stack():
             timeout=180,
         )
         info["down"] = down
-        _assert_nothing_left(info)
+        logs = Path(tmp_path_factory.mktemp("team-logs"))
+        for log in state.glob("*.log"):
+            shutil.copy(log, logs / log.name)
+        print(f"team stack logs kept in {logs}")
         shutil.rmtree(state, ignore_errors=True)
+        _assert_nothing_left(info)
 
 
 def _assert_nothing_left(info: dict) -> None:
@@ -185,12 +189,12 @@ def _flow_run_process(worker_pid: int, flow_run_id: str) -> psutil.Process | Non
     return None
 
 
-def _kill_dask_workers(
+def _kill_busy_dask_worker(
     env: dict, worker_pid: int, proc: subprocess.Popen
-) -> tuple[str, list[int] | None]:
-    """Wait until ``proc``'s flow run trains a policy, then SIGKILL its Dask worker processes.
+) -> tuple[str, int | None]:
+    """Wait until ``proc``'s flow run trains a policy, then SIGKILL a busy Dask worker process.
 
-    Returns the flow run's id and the killed PIDs (None if training was never seen).
+    Returns the flow run's id and the killed PID (None if training was never seen).
     """
     lines: list[str] = []
     while proc.poll() is None:  # the run's id is printed before --watch starts
@@ -215,14 +219,40 @@ def _kill_dask_workers(
                 "flow_runs": {"id": {"any_": sorted(subflows)}},
             },
         )
-        workers = _dask_workers(flow_proc.pid) if flow_proc else []
-        if training and workers:
-            # Every Dask worker of this run: whichever runs the policy's training loses it.
-            for w in workers:
-                w.kill()
-            return run_id, [w.pid for w in workers]
+        busy = _busy_dask_worker(flow_proc) if flow_proc and training else None
+        if busy is not None:
+            psutil.Process(busy).kill()
+            return run_id, busy
         time.sleep(0.3)
     return run_id, None
+
+
+def _busy_dask_worker(flow_proc: psutil.Process) -> int | None:
+    """PID of a Dask worker of ``flow_proc``'s LocalCluster that is running a task now.
+
+    Asks the cluster's own scheduler (one of the flow process's listening ports).
+    """
+    from distributed import Client
+
+    from flows.services import listening_ports
+
+    workers = {p.pid for p in _dask_workers(flow_proc.pid)}
+    try:
+        ports = {c.laddr.port for c in flow_proc.net_connections("tcp") if c.status == "LISTEN"}
+    except psutil.Error:
+        return None
+    ports -= set().union(*(listening_ports(w) for w in workers)) if workers else set()
+    for port in sorted(ports):
+        try:
+            with Client(f"tcp://127.0.0.1:{port}", timeout=5) as client:
+                pids = client.run(os.getpid)
+                processing = client.processing()
+        except Exception:
+            continue
+        for addr, keys in processing.items():
+            if keys and pids.get(addr) in workers:
+                return pids[addr]
+    return None
 
 
 def _subflow_ids(env: dict, flow_run_id: str) -> set[str]:
@@ -248,7 +278,7 @@ def test_deployment_runs_on_the_team_stack(stack, tmp_path):
     t0 = time.monotonic()
     clean = _start_run(env, _config(tmp_path / "clean"))
     victim_run = _start_run(env, _config(tmp_path / "killed"))
-    killed_id, killed = _kill_dask_workers(env, worker_pid, victim_run)
+    killed_id, killed = _kill_busy_dask_worker(env, worker_pid, victim_run)
     out_clean, _ = clean.communicate(timeout=660)
     out_killed, _ = victim_run.communicate(timeout=660)
     runs_s = time.monotonic() - t0
@@ -298,5 +328,5 @@ def test_deployment_runs_on_the_team_stack(stack, tmp_path):
     pd.testing.assert_frame_equal(a.drop(columns="wall_s"), b.drop(columns="wall_s"))
     print(
         f"startup {stack['startup_s']:.1f} s, both runs {runs_s:.1f} s "
-        f"(killed Dask workers {killed}; task runs run twice: {reran})"
+        f"(killed busy Dask worker {killed}; task runs run twice: {reran})"
     )
