@@ -135,11 +135,11 @@ def test_out_of_range_parameter_is_refused_at_run_creation(served):
 
 
 def test_mlflow_refuses_a_foreign_host(served):
+    """MLflow's Host check (DNS rebinding); ``/health`` and ``/version`` are exempt by design."""
     _, ports, _ = served
-    assert _request(ports.mlflow, "GET", "/health", {"Host": f"127.0.0.1:{ports.mlflow}"})[0] == 200
-    status, _, _ = _request(ports.mlflow, "GET", "/health", {"Host": "evil.example"})
-    assert 400 <= status < 500
-    status, _, _ = _request(
-        ports.mlflow, "GET", "/api/2.0/mlflow/experiments/search", {"Host": "evil.example"}
-    )
-    assert 400 <= status < 500
+    m = ports.mlflow
+    search = "/api/2.0/mlflow/experiments/search?max_results=1"
+    assert _request(m, "GET", search, {"Host": f"127.0.0.1:{m}"})[0] == 200
+    for path in (search, "/"):
+        status, _, _ = _request(m, "GET", path, {"Host": "evil.example"})
+        assert 400 <= status < 500, (path, status)

@@ -204,54 +204,70 @@ def _kill_busy_dask_worker(
             break
     run_id = _flow_run_id("".join(lines))
     deadline = time.monotonic() + 600
-    while proc.poll() is None and time.monotonic() < deadline:
-        flow_proc = _flow_run_process(worker_pid, run_id)
-        subflows = _subflow_ids(env, run_id)
-        training = subflows and _api(
-            env,
-            "POST",
-            "/task_runs/filter",
-            {
-                "task_runs": {
-                    "name": {"like_": "train-"},
-                    "state": {"type": {"any_": ["RUNNING"]}},
+    client = None
+    try:
+        while proc.poll() is None and time.monotonic() < deadline:
+            flow_proc = _flow_run_process(worker_pid, run_id)
+            if flow_proc is not None and client is None:
+                client = _scheduler_client(flow_proc)
+            if client is None:
+                time.sleep(0.3)
+                continue
+            subflows = _subflow_ids(env, run_id)
+            training = subflows and _api(
+                env,
+                "POST",
+                "/task_runs/filter",
+                {
+                    "task_runs": {
+                        "name": {"like_": "train-"},
+                        "state": {"type": {"any_": ["RUNNING"]}},
+                    },
+                    "flow_runs": {"id": {"any_": sorted(subflows)}},
                 },
-                "flow_runs": {"id": {"any_": sorted(subflows)}},
-            },
-        )
-        busy = _busy_dask_worker(flow_proc) if flow_proc and training else None
-        if busy is not None:
-            psutil.Process(busy).kill()
-            return run_id, busy
-        time.sleep(0.3)
+            )
+            if training:
+                workers = {p.pid for p in _dask_workers(flow_proc.pid)}
+                busy = _busy_worker_pid(client, workers)
+                if busy is not None:
+                    psutil.Process(busy).kill()
+                    return run_id, busy
+            time.sleep(0.2)
+    finally:
+        if client is not None:
+            client.close()
     return run_id, None
 
 
-def _busy_dask_worker(flow_proc: psutil.Process) -> int | None:
-    """PID of a Dask worker of ``flow_proc``'s LocalCluster that is running a task now.
-
-    Asks the cluster's own scheduler (one of the flow process's listening ports).
-    """
+def _scheduler_client(flow_proc: psutil.Process):
+    """A Dask client of ``flow_proc``'s LocalCluster scheduler (one of its listening ports)."""
     from distributed import Client
 
-    from flows.services import listening_ports
-
-    workers = {p.pid for p in _dask_workers(flow_proc.pid)}
     try:
         ports = {c.laddr.port for c in flow_proc.net_connections("tcp") if c.status == "LISTEN"}
     except psutil.Error:
         return None
-    ports -= set().union(*(listening_ports(w) for w in workers)) if workers else set()
     for port in sorted(ports):
         try:
-            with Client(f"tcp://127.0.0.1:{port}", timeout=5) as client:
-                pids = client.run(os.getpid)
-                processing = client.processing()
+            client = Client(f"tcp://127.0.0.1:{port}", timeout=3)
         except Exception:
             continue
-        for addr, keys in processing.items():
-            if keys and pids.get(addr) in workers:
-                return pids[addr]
+        if client.scheduler_info().get("type") == "Scheduler":
+            return client
+        client.close()
+    return None
+
+
+def _busy_worker_pid(client, workers: set[int]) -> int | None:
+    """PID of a Dask worker process that is running a task now."""
+    try:
+        pids = client.run(os.getpid)
+        processing = client.processing()
+    except Exception:
+        return None
+    for addr, keys in processing.items():
+        if keys and pids.get(addr) in workers:
+            return pids[addr]
     return None
 
 
