@@ -123,10 +123,6 @@ def test_invalid_parameter_is_refused_at_run_creation(served):
     assert runs == 0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="needs bounds in PipelineConfig's JSON schema (train.steps >= 1): issue 11 item 6, lead",
-)
 def test_out_of_range_parameter_is_refused_at_run_creation(served):
     _, ports, info = served
     status, body, runs = _create_run(ports, info, {"config": {"train": {"steps": -1}}})

@@ -220,7 +220,7 @@ def _kill_busy_dask_worker(
                 "/task_runs/filter",
                 {
                     "task_runs": {
-                        "name": {"like_": "train-"},
+                        "name": {"like_": "train "},  # task runs "train <task> <setting> seed N"
                         "state": {"type": {"any_": ["RUNNING"]}},
                     },
                     "flow_runs": {"id": {"any_": sorted(subflows)}},
