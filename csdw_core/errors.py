@@ -69,3 +69,18 @@ class IngestError(CsdwError):
 
 class OutputExistsError(CsdwError):
     """An output already exists and overwriting it was not asked for."""
+
+
+class OutputWriteError(CsdwError):
+    """An output cannot be written: read-only or full file system, a parent that is a file,
+    no permission. Names the output and the operating system's reason."""
+
+
+class InterruptedRun(BaseException):
+    """Raised by the CLI's SIGTERM handler so that staging is cleaned up as on Ctrl-C.
+
+    A ``BaseException`` (like ``KeyboardInterrupt``) so that no ``except Exception``
+    of a command or a library swallows it.
+    """
+
+    exit_code = 143

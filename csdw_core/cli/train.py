@@ -9,7 +9,7 @@ import typer
 
 from csdw_core.cli.app import app, console
 from csdw_core.constants import SETTINGS
-from csdw_core.errors import ConfigError, OutputExistsError
+from csdw_core.errors import ConfigError
 
 
 @app.command("train")
@@ -70,23 +70,36 @@ def train_cmd(
     """Train a flow-matching policy under one supervision setting (paper eq. 7 for csdw)."""
     from csdw_core.io.configs import load_model
     from csdw_core.policy.configuration import TrainConfig
-    from csdw_core.policy.trainer import train
+    from csdw_core.policy.trainer import plan_run, train
 
     if setting not in SETTINGS:
         raise ConfigError(f"--setting must be one of {SETTINGS}, got {setting!r}", field="setting")
+    # The refusal decision comes first and writes nothing: a --out that is not a csdw
+    # training run is refused here, before labels are built or data is read.
+    plan_run(out, overwrite)
     eps = None
     if episodes is not None:
         from csdw_core.io.lerobot_io import parse_episode_spec, read_info
 
         eps = tuple(parse_episode_spec(episodes, read_info(dataset).episode_indices))
     cfg = load_model(TrainConfig, config, steps=steps, seed=seed, device=device, train_episodes=eps)
+    inputs, initial_files = {}, {}
     if labels is None:
-        labels_src = _build_labels(
-            dataset, weights, calibration, channel_map, csdw_config, out, overwrite
-        )
+        labels_src, inputs = _build_labels(dataset, weights, calibration, channel_map, csdw_config)
+        initial_files = {"labels.parquet": lambda p: _write_labels(p, labels_src)}
     else:
         labels_src = labels
-    result = train(dataset, labels_src, weights, setting, out, cfg, overwrite=overwrite)
+    result = train(
+        dataset,
+        labels_src,
+        weights,
+        setting,
+        out,
+        cfg,
+        overwrite=overwrite,
+        inputs=inputs,
+        initial_files=initial_files,
+    )
     how = f"resumed from step {result.resumed_from}" if result.resumed_from else "from scratch"
     console.print(
         f"trained {setting} for {result.steps} steps ({how}); final loss {result.final_loss:.4f}, "
@@ -94,38 +107,48 @@ def train_cmd(
     )
 
 
-def _build_labels(dataset, weights, calibration, channel_map, csdw_config, out, overwrite):
-    """labels.parquet from the dataset + calibration + weights, kept in the run directory."""
+def _build_labels(dataset, weights, calibration, channel_map, csdw_config):
+    """The labels from the dataset + calibration + weights, in memory (nothing is written).
+
+    Returns ``(labels table, fingerprints of the files they were built from)``; the
+    trainer stores the table in the run directory when the run directory appears,
+    and the fingerprints enter the run's resume key.
+    """
     if calibration is None:
         raise ConfigError("pass --labels, or --calibration to build the labels", field="labels")
     from csdw_core.config import CsdwConfig
     from csdw_core.io.calibration_io import load_calibration
-    from csdw_core.io.weights_io import read_labels, read_weights, write_label_table
+    from csdw_core.io.weights_io import read_weights
     from csdw_core.pipeline_core import label_dataset
+    from csdw_core.policy.trainer import fingerprint_path
 
-    path = out / "labels.parquet"
-    if path.exists() and not overwrite:
-        return read_labels(path)  # a resumed run keeps the labels it started with
     frame, meta = read_weights(weights)
     if "threshold" not in meta:
         raise ConfigError(
             "weights metadata lacks csdw.threshold", file=weights, field="csdw.threshold"
         )
+    scoring = CsdwConfig.from_file(str(csdw_config) if csdw_config else None)
     table = label_dataset(
         dataset,
         load_calibration(calibration),
-        CsdwConfig.from_file(str(csdw_config) if csdw_config else None),
+        scoring,
         frame,
         float(meta["threshold"]),
         channel_map=channel_map,
     )
     table.metadata.setdefault("threshold", float(meta["threshold"]))
-    out.mkdir(parents=True, exist_ok=True)
-    try:
-        write_label_table(path, table, overwrite=overwrite)
-    except OutputExistsError:
-        pass
-    return table
+    inputs = {
+        "calibration": fingerprint_path(calibration),
+        "csdw_config": scoring.config_hash(),
+        "channel_map": None if channel_map is None else fingerprint_path(channel_map),
+    }
+    return table, inputs
+
+
+def _write_labels(path: Path, table) -> None:
+    from csdw_core.io.weights_io import write_label_table
+
+    write_label_table(path, table)
 
 
 @app.command("evaluate")

@@ -52,8 +52,8 @@ def _write_policy_files(d: Path, policy: FlowMatchingPolicy) -> None:
 
 
 def save_policy(path: str | Path, policy: FlowMatchingPolicy, *, overwrite: bool = False) -> Path:
-    """Write an inference-only policy directory atomically."""
-    with atomic_dir(path, overwrite=overwrite) as tmp:
+    """Write an inference-only policy directory atomically (no marker: it lives in a marked run)."""
+    with atomic_dir(path, overwrite=overwrite, mark=False) as tmp:
         _write_policy_files(tmp, policy)
     return Path(path)
 
@@ -73,7 +73,7 @@ def save_checkpoint(
         for name, value in st.items():
             t = value if isinstance(value, torch.Tensor) else torch.tensor(value)
             tensors[f"{pid}.{name}"] = t.detach().cpu().contiguous()
-    with atomic_dir(path, overwrite=overwrite) as tmp:
+    with atomic_dir(path, overwrite=overwrite, mark=False) as tmp:
         _write_policy_files(tmp, policy)
         save_file(tensors, str(tmp / OPTIM_FILE))
         (tmp / OPTIM_META_FILE).write_text(

@@ -8,11 +8,21 @@ resumed from its last checkpoint reproduces the uninterrupted run exactly.
 
 Outputs in ``out_dir``::
 
-    train_config.json           setting + TrainConfig + training-split summary
+    .csdw-output.json           marker: this directory is a csdw training run
+    train_config.json           setting + TrainConfig + training-split summary + resume key
+    labels.parquet              the labels ``csdw train`` built for this run (when it built them)
     checkpoints/step_XXXXXXX/   resumable checkpoints (see checkpoint.py); checkpoints/last
     policy/                     the final policy (safetensors + config.json + stats.json)
     losses.csv, loss.png        per-step loss, weight mean and learning rate
     train_result.json           summary (steps, final loss, samples/s)
+
+A run directory is resumed only when its resume key (setting, config, a content
+hash of the training examples and fingerprints of the dataset, labels, weights
+and whatever the caller adds: calibration, scoring config) equals the new one;
+otherwise the refusal names what differs. ``overwrite`` discards only a
+directory that is a csdw training run; anything else is refused untouched. The
+decision is taken before anything is written, and a fresh run directory appears
+atomically with its config (and labels) inside.
 
 Metrics go through ``callback(step, {"train/loss": ..., "train/weight_mean": ...})``;
 this module imports no tracker.
@@ -22,13 +32,16 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import hashlib
 import io
 import json
 import math
+import os
+import re
 import shutil
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -40,7 +53,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from csdw_core.errors import ConfigError, OutputExistsError
 from csdw_core.figures import serialised
-from csdw_core.io.atomic import write_text_atomic
+from csdw_core.io.atomic import MARKER, atomic_dir, mark_output, output_kind, write_text_atomic
 from csdw_core.policy.checkpoint import load_checkpoint, save_checkpoint, save_policy
 from csdw_core.policy.configuration import TrainConfig
 from csdw_core.policy.data import TrainingSet, load_training_set
@@ -53,8 +66,14 @@ _RESUME_IGNORED = {"checkpoint_every", "keep_checkpoints", "log_every", "num_thr
 """TrainConfig fields that may change between a run and its resumption."""
 
 
-RUN_INPUT_FILES = {"labels.parquet"}
-"""Files a caller may put in a fresh run directory before training (``csdw train`` builds labels there)."""
+RUN_KIND = "training-run"
+"""The marker kind of a run directory (:mod:`csdw_core.io.atomic`)."""
+
+RUN_CONFIG = "train_config.json"
+_STAGING_NAME = re.compile(r"^\..+\.csdw-.+\.tmp$")
+
+InitialFiles = Mapping[str, Callable[[Path], None]]
+"""File name -> writer of that file, put into a fresh run directory before it appears."""
 
 
 @dataclass
@@ -145,11 +164,206 @@ def training_step(
     }
 
 
-def _resume_key(cfg: TrainConfig, setting: str) -> dict:
+def fingerprint_path(path: str | Path) -> str:
+    """sha256 of a file, or of a directory's files (relative names + bytes; markers excluded)."""
+    path = Path(path)
+    h = hashlib.sha256()
+    if path.is_file():
+        files = [path]
+    else:
+        files = sorted(
+            p
+            for p in path.rglob("*")
+            if p.is_file() and p.name != MARKER and not _STAGING_NAME.match(p.name)
+        )
+    for f in files:
+        h.update((f.name if f == path else str(f.relative_to(path))).encode() + b"\0")
+        with f.open("rb") as fh:
+            h.update(hashlib.file_digest(fh, "sha256").digest())
+    return h.hexdigest()
+
+
+def fingerprint_table(table: pd.DataFrame) -> str:
+    """sha256 of a table's content (written as parquet in memory; list columns included)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    buf = pa.BufferOutputStream()
+    pq.write_table(pa.Table.from_pandas(table, preserve_index=False), buf)
+    return hashlib.sha256(buf.getvalue().to_pybytes()).hexdigest()
+
+
+def fingerprint_input(value: pd.DataFrame | str | Path | None) -> str | None:
+    """Fingerprint of a training input given as a path or an in-memory table (None stays None)."""
+    if value is None:
+        return None
+    if isinstance(value, pd.DataFrame):
+        return fingerprint_table(value)
+    if isinstance(value, str | Path):
+        return fingerprint_path(value)
+    if hasattr(value, "targets") and hasattr(value, "hybrid_mask"):  # a LabelTable
+        arrays = {
+            "index": value.index,
+            "episode_index": value.episode_index,
+            "frame_index": value.frame_index,
+            "hybrid_mask": value.hybrid_mask,
+            **{f"target:{k}": v for k, v in sorted(value.targets.items())},
+        }
+        return _hash_arrays(arrays.items(), json.dumps(value.metadata, sort_keys=True, default=str))
+    raise TypeError(f"cannot fingerprint a {type(value).__name__}")
+
+
+def _hash_arrays(arrays, extra: str = "") -> str:
+    h = hashlib.sha256(extra.encode())
+    for name, arr in arrays:
+        a = np.ascontiguousarray(arr)
+        h.update(f"{name}:{a.dtype.str}:{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def training_set_fingerprint(ts: TrainingSet) -> str:
+    """sha256 of the examples a run trains on (keys, observations, targets, weights)."""
+    arrays = [
+        ("index", ts.index),
+        ("episode_index", ts.episode_index),
+        ("frame_index", ts.frame_index),
+        ("targets", ts.targets),
+        ("weight", ts.weight),
+        *sorted(ts.observations.items()),
+    ]
+    return _hash_arrays(arrays)
+
+
+def _resume_key(
+    cfg: TrainConfig, setting: str, ts: TrainingSet | None = None, inputs: Mapping | None = None
+) -> dict:
     d = cfg.model_dump(mode="json")
     for k in _RESUME_IGNORED:
         d.pop(k, None)
-    return {"setting": setting, "config": d}
+    key: dict = {"setting": setting, "config": d}
+    if ts is not None:
+        key["training_set"] = training_set_fingerprint(ts)
+    key["inputs"] = dict(sorted((inputs or {}).items()))
+    return key
+
+
+def _short(v) -> str:
+    text = json.dumps(v) if not isinstance(v, str) else v
+    return text[:12] if isinstance(v, str) and len(v) == 64 else text
+
+
+def key_differences(stored: dict, key: dict) -> list[str]:
+    """What differs between a run's stored resume key and a new one, in words."""
+    if not isinstance(stored, dict):
+        return ["the stored resume key is not a JSON object"]
+    diffs = []
+    if stored.get("setting") != key.get("setting"):
+        diffs.append(f"setting ({stored.get('setting')} -> {key.get('setting')})")
+    old_cfg, new_cfg = stored.get("config") or {}, key.get("config") or {}
+    flat_old, flat_new = _flatten(old_cfg), _flatten(new_cfg)
+    for name in sorted(set(flat_old) | set(flat_new)):
+        if flat_old.get(name) != flat_new.get(name):
+            diffs.append(
+                f"config.{name} ({_short(flat_old.get(name))} -> {_short(flat_new.get(name))})"
+            )
+    if "inputs" not in stored:
+        diffs.append("input fingerprints (the run was made by an older csdw that recorded none)")
+        return diffs
+    old_in, new_in = stored.get("inputs") or {}, key.get("inputs") or {}
+    for name in sorted(set(old_in) | set(new_in)):
+        if old_in.get(name) != new_in.get(name):
+            diffs.append(f"{name} ({_short(old_in.get(name))} -> {_short(new_in.get(name))})")
+    if stored.get("training_set") != key.get("training_set") and "training_set" in key:
+        if not any(d.split(" ")[0] in ("dataset", "labels", "weights") for d in diffs):
+            diffs.append("training examples (content hash of dataset, labels and weights)")
+    return diffs
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out |= _flatten(v, f"{prefix}{k}.")
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _stored_run(out: Path) -> dict | None:
+    """The train_config.json of a csdw training run at ``out``, or None when it is not one."""
+    kind = output_kind(out)
+    meta_path = out / RUN_CONFIG
+    if kind is not None and kind != RUN_KIND:
+        return None
+    try:
+        stored = json.loads(meta_path.read_text())
+    except (OSError, ValueError):
+        stored = None
+    if not isinstance(stored, dict) or "resume_key" not in stored:
+        # marked but without config: a run killed while it was being published is not possible
+        # (it appears atomically), so this is damage; treat it as a run only if marked.
+        return {"resume_key": None} if kind == RUN_KIND else None
+    return stored
+
+
+def plan_run(out: str | Path, overwrite: bool, key: dict | None = None) -> str:
+    """Decide what to do with run directory ``out`` without writing anything.
+
+    Returns ``"new"`` (absent or an empty directory), ``"resume"`` (a csdw training run
+    with the same resume key; only when ``key`` is given) or ``"replace"`` (a csdw
+    training run and ``overwrite``). With ``key=None`` only the checks that need no key
+    are made (a caller's early check before it loads data).
+
+    Raises:
+        OutputExistsError: ``out`` is a file, or a non-empty directory that is not a csdw
+            training run (never touched, whatever ``overwrite`` says).
+        ConfigError: ``out`` holds a run with another resume key (what differs is named).
+    """
+    out = Path(out)
+    if not os.path.lexists(out):
+        return "new"
+    if not out.is_dir() or out.is_symlink():
+        raise OutputExistsError(
+            f"{out} exists and is not a directory; a training run needs a directory --out",
+            file=out,
+        )
+    if not any(out.iterdir()):
+        return "new"
+    stored = _stored_run(out)
+    if stored is None:
+        raise OutputExistsError(
+            f"{out} exists and is not a csdw training run (no {MARKER} of kind {RUN_KIND} or "
+            f"{RUN_CONFIG} with a resume key); it is never reused or deleted, --overwrite "
+            "included: choose another --out",
+            file=out,
+        )
+    if overwrite:
+        return "replace"
+    if key is None:
+        return "resume"
+    diffs = key_differences(stored.get("resume_key"), key)
+    if diffs:
+        raise ConfigError(
+            f"{out} holds a training run made with other inputs: {'; '.join(diffs)}. "
+            "Use another --out, or --overwrite to discard that run",
+            file=out / RUN_CONFIG,
+            field=diffs[0].split(" ")[0],
+        )
+    return "resume"
+
+
+def _publish_run(out: Path, mode: str, meta: dict, initial_files: InitialFiles | None) -> None:
+    """Make ``out`` a fresh run directory (config, marker, initial files) in one rename."""
+    if mode == "new" and out.is_dir():
+        out.rmdir()  # an empty directory given (or made) for the run
+    if mode == "replace" and output_kind(out) is None:
+        mark_output(out, RUN_KIND)  # a run of an older csdw: identified by its train_config.json
+    with atomic_dir(out, overwrite=mode == "replace", kind=RUN_KIND) as tmp:
+        tmp.mkdir()
+        (tmp / RUN_CONFIG).write_text(json.dumps(meta, indent=2))
+        for name, writer in (initial_files or {}).items():
+            writer(tmp / name)
 
 
 def _last_checkpoint(out_dir: Path) -> Path | None:
@@ -251,18 +465,23 @@ def fit(
     overwrite: bool = False,
     progress: bool = True,
     extra_meta: dict | None = None,
+    inputs: Mapping[str, str | None] | None = None,
+    initial_files: InitialFiles | None = None,
 ) -> TrainResult:
     """Train on ``training_set``, resuming from ``out_dir``'s last checkpoint when it matches.
 
     Args:
         training_set: the chunked examples of one setting (training split).
-        out_dir: run directory (created; an unrelated existing one is refused).
+        out_dir: run directory (created; anything but a csdw training run is refused).
         config: trainer and policy hyperparameters (shared by every setting).
         callback: ``callback(step, metrics)`` every ``log_every`` steps, metrics
             ``train/loss``, ``train/weight_mean``, ``train/weight_max``, ``train/lr``.
-        overwrite: discard an existing run in ``out_dir`` instead of resuming it.
+        overwrite: discard an existing csdw training run in ``out_dir`` instead of resuming it.
         progress: show a rich progress bar on stderr.
         extra_meta: recorded in ``train_config.json`` (e.g. dataset paths).
+        inputs: fingerprints of the run's inputs (name -> hash), part of the resume key.
+        initial_files: files written into a fresh run directory before it appears
+            (``csdw train`` puts the labels it built there).
     """
     cfg = config or TrainConfig()
     out = Path(out_dir)
@@ -272,30 +491,9 @@ def fit(
             field="policy.chunk_size",
         )
     device = resolve_device(cfg.device)
-    key = _resume_key(cfg, training_set.setting)
-    meta_path = out / "train_config.json"
-    if out.exists() and overwrite:
-        # Replace the run, but keep its inputs (labels built for it by `csdw train`).
-        for p in out.iterdir():
-            if p.name not in RUN_INPUT_FILES:
-                shutil.rmtree(p) if p.is_dir() else p.unlink()
-    if out.exists() and any(p.name not in RUN_INPUT_FILES for p in out.iterdir()):
-        if not meta_path.is_file():
-            raise OutputExistsError(
-                f"{out} exists and is not a training run; pass --overwrite", file=out
-            )
-        try:
-            stored = json.loads(meta_path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"{meta_path} is not valid JSON: {exc}", file=meta_path) from exc
-        if stored.get("resume_key") != key:
-            raise ConfigError(
-                f"{out} holds a run with another setting or config; use a new --out or --overwrite",
-                file=meta_path,
-                field="config",
-            )
-    out.mkdir(parents=True, exist_ok=True)
-    if not meta_path.is_file():
+    key = _resume_key(cfg, training_set.setting, training_set, inputs)
+    mode = plan_run(out, overwrite, key)
+    if mode != "resume":
         meta = {
             "resume_key": key,
             "setting": training_set.setting,
@@ -304,7 +502,7 @@ def fit(
             "frames": len(training_set),
             **(extra_meta or {}),
         }
-        write_text_atomic(meta_path, json.dumps(meta, indent=2))
+        _publish_run(out, mode, meta, initial_files)
 
     result_path = out / "train_result.json"
     with _torch_settings(cfg):
@@ -413,6 +611,8 @@ def train(
     *,
     overwrite: bool = False,
     progress: bool = True,
+    inputs: Mapping[str, str | None] | None = None,
+    initial_files: InitialFiles | None = None,
 ) -> TrainResult:
     """Train a policy on a LeRobot dataset under ``setting`` (state, command, hybrid, csdw).
 
@@ -424,8 +624,12 @@ def train(
         out_dir: run directory (resumed when it holds the same run).
         config: hyperparameters shared by every setting (default :class:`TrainConfig`).
         callback: metrics sink ``callback(step, {"train/loss": ..., ...})``.
+        inputs: further input fingerprints for the resume key (e.g. the calibration the
+            labels were built from); dataset, labels and weights are fingerprinted here.
+        initial_files: see :func:`fit`.
     """
     cfg = config or TrainConfig()
+    plan_run(out_dir, overwrite)  # refuse a foreign --out before reading anything
     episodes: Sequence[int] | None = cfg.train_episodes
     ts = load_training_set(
         dataset_root,
@@ -441,4 +645,20 @@ def train(
         "labels": None if isinstance(labels, pd.DataFrame) else str(labels),
         "weights": None if weights is None or isinstance(weights, pd.DataFrame) else str(weights),
     }
-    return fit(ts, out_dir, cfg, callback, overwrite=overwrite, progress=progress, extra_meta=meta)
+    fingerprints = {
+        "dataset": fingerprint_path(dataset_root),
+        "labels": fingerprint_input(labels),
+        "weights": fingerprint_input(weights),
+        **(inputs or {}),
+    }
+    return fit(
+        ts,
+        out_dir,
+        cfg,
+        callback,
+        overwrite=overwrite,
+        progress=progress,
+        extra_meta=meta,
+        inputs=fingerprints,
+        initial_files=initial_files,
+    )
