@@ -286,9 +286,9 @@ def atomic_path(path: str | Path, *, overwrite: bool = False) -> Iterator[Path]:
     docstring); a write failure of the file system raises ``OutputWriteError``.
     """
     path = Path(path)
+    clean_stale_staging(path)
     check_target(path, overwrite, is_dir=False)
     created = _make_parents(path)
-    clean_stale_staging(path)
     try:
         fd, tmp_name = tempfile.mkstemp(
             prefix=_staging_prefix(path), suffix=".tmp", dir=path.parent
@@ -332,9 +332,9 @@ def atomic_dir(
     output of the same ``kind`` is replaced only once the new one is complete.
     """
     path = Path(path)
+    clean_stale_staging(path)
     check_target(path, overwrite, is_dir=True, kind=kind)
     created = _make_parents(path)
-    clean_stale_staging(path)
     try:
         staging = Path(
             tempfile.mkdtemp(prefix=_staging_prefix(path), suffix=".tmp", dir=path.parent)

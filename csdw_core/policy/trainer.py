@@ -53,7 +53,14 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from csdw_core.errors import ConfigError, OutputExistsError
 from csdw_core.figures import serialised
-from csdw_core.io.atomic import MARKER, atomic_dir, mark_output, output_kind, write_text_atomic
+from csdw_core.io.atomic import (
+    MARKER,
+    atomic_dir,
+    clean_stale_staging,
+    mark_output,
+    output_kind,
+    write_text_atomic,
+)
 from csdw_core.policy.checkpoint import load_checkpoint, save_checkpoint, save_policy
 from csdw_core.policy.configuration import TrainConfig
 from csdw_core.policy.data import TrainingSet, load_training_set
@@ -321,6 +328,7 @@ def plan_run(out: str | Path, overwrite: bool, key: dict | None = None) -> str:
         ConfigError: ``out`` holds a run with another resume key (what differs is named).
     """
     out = Path(out)
+    clean_stale_staging(out)  # a writer killed mid-replace: its old run is put back first
     if not os.path.lexists(out):
         return "new"
     if not out.is_dir() or out.is_symlink():
