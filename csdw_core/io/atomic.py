@@ -64,8 +64,16 @@ USE_EXCHANGE = True
 
 
 def published() -> list[Path]:
-    """Outputs this process has renamed into place so far (for honest interrupt messages)."""
-    return list(_PUBLISHED)
+    """Outputs this process has renamed into place and that still exist (for interrupt messages).
+
+    Files published inside a staging directory (parts of a bigger output that never
+    appeared) are left out.
+    """
+    return [
+        p
+        for p in _PUBLISHED
+        if os.path.lexists(p) and not any(_STAGING.match(q.name) for q in p.parents)
+    ]
 
 
 def _umask() -> int:
@@ -311,6 +319,8 @@ def atomic_path(path: str | Path, *, overwrite: bool = False) -> Iterator[Path]:
             raise write_error(exc, path) from exc
         raise
     finally:
+        if not done and not os.path.lexists(tmp) and os.path.lexists(path):
+            _PUBLISHED.append(path)  # interrupted right after the rename: it is in place
         with contextlib.suppress(OSError):
             if tmp.exists():
                 tmp.unlink()

@@ -1,7 +1,7 @@
 """``csdw`` with a SIGKILL at a chosen rename of :mod:`csdw_core.io.atomic` (fault injection).
 
 Usage: ``python fault_driver.py NAME WHEN NTH EXCHANGE -- csdw-args...``: the process
-kills itself with SIGKILL ``before`` or ``after`` the NTH rename onto a path named
+kills itself with SIGKILL (SIGINT or SIGTERM with ``CSDW_FAULT_SIGNAL=int|term``) ``before`` or ``after`` the NTH rename onto a path named
 NAME (``EXCHANGE`` 0 forces the two-rename fallback of directory overwrites, so
 ``between`` kills after the first of the two).
 """
@@ -24,7 +24,10 @@ def main() -> None:
     real_replace, real_exchange = os.replace, atomic._exchange
 
     def die():
-        os.kill(os.getpid(), signal.SIGKILL)
+        sig = {"int": signal.SIGINT, "term": signal.SIGTERM}.get(
+            os.environ.get("CSDW_FAULT_SIGNAL")
+        )
+        os.kill(os.getpid(), sig or signal.SIGKILL)
 
     def hit(dst) -> bool:
         if Path(dst).name != name:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import shutil
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -518,10 +519,7 @@ def _params():
     return out
 
 
-def check_refusal(ws: Path, argv: list, needles: list[str], *, no_hint=False, code=2):
-    area = ws / "o"
-    before = tree(area)
-    r = csdw(*argv)
+def check_result(r, before, after, needles, *, no_hint=False, code=2) -> str:
     text = r.stdout + r.stderr
     assert r.returncode == code, text
     assert "Traceback" not in text, text
@@ -529,15 +527,43 @@ def check_refusal(ws: Path, argv: list, needles: list[str], *, no_hint=False, co
     assert any(n in flat or n in text for n in needles), (needles, text)
     if no_hint:
         assert "pass --overwrite" not in flat, text
-    assert tree(area) == before, "something was written at or beside --out"
+    assert after == before, "something was written at or beside --out"
     return text
 
 
+def run_case(ws: Path, argv: list):
+    before = tree(ws / "o")
+    r = csdw(*argv)
+    return r, before, tree(ws / "o")
+
+
+@pytest.fixture(scope="session")
+def corpus_runs(request, base, tmp_path_factory):
+    """Every selected case, built and run up front by 3 threads (the cases are independent
+    processes; this keeps the corpus's wall time down on a shared machine)."""
+    selected = [
+        item.callspec.params["c"]
+        for item in request.session.items
+        if getattr(item, "originalname", None) == "test_refusal"
+    ]
+    root = tmp_path_factory.mktemp("corpus")
+
+    def one(c: Case):
+        ws = root / c.id
+        (ws / "o").mkdir(parents=True)
+        argv, needles = c.build(ws, base)
+        return (*run_case(ws, argv), needles)
+
+    pool = ThreadPoolExecutor(max_workers=3)
+    futures = {c.id: pool.submit(one, c) for c in selected}
+    pool.shutdown(wait=False)
+    return futures
+
+
 @pytest.mark.parametrize("c", _params())
-def test_refusal(c: Case, tmp_path, base):
-    (tmp_path / "o").mkdir()
-    argv, needles = c.build(tmp_path, base)
-    check_refusal(tmp_path, argv, needles, no_hint=c.no_hint)
+def test_refusal(c: Case, corpus_runs):
+    r, before, after, needles = corpus_runs[c.id].result(timeout=600)
+    check_result(r, before, after, needles, no_hint=c.no_hint)
 
 
 def _outside30(info):
@@ -565,7 +591,7 @@ def test_refusal_v30(name, tmp_path, v30):
     (tmp_path / "o").mkdir()
     shutil.copytree(v30 / "data", tmp_path / "outside")
     argv = _v30_meta(tmp_path, v30, edit, command)
-    check_refusal(tmp_path, argv, needles)
+    check_result(*run_case(tmp_path, argv), needles)
 
 
 def test_corpus_size():

@@ -19,11 +19,12 @@ from refusal_support import ENV, Base, csdw, tree
 HERE = Path(__file__).parent
 
 
-def killed(name: str, when: str, nth: int, *args, exchange: bool = True) -> int:
+def killed(name: str, when: str, nth: int, *args, exchange: bool = True, signal=None):
     cmd = [sys.executable, str(HERE / "fault_driver.py"), name, when, str(nth)]
     cmd += ["1" if exchange else "0", "--", *map(str, args)]
-    r = subprocess.run(cmd, capture_output=True, text=True, env=ENV, timeout=300)
-    return r.returncode
+    env = ENV | ({"CSDW_FAULT_SIGNAL": signal} if signal else {})
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    return r if signal else r.returncode
 
 
 def debris(d: Path) -> list[str]:
@@ -43,6 +44,30 @@ def test_score_killed_at_its_rename(when, tmp_path, base: Base):
     assert r.returncode == 0, r.stderr
     assert debris(tmp_path) == []
     assert out.read_bytes() == base.weights.read_bytes()  # equals the clean run
+
+
+@pytest.mark.parametrize("sig,code", [("int", 130), ("term", 143)])
+def test_interrupt_before_the_rename_writes_nothing_and_says_so(sig, code, tmp_path, base):
+    """Ctrl-C (or SIGTERM) while the output is staged: exit 130 (143), a true message."""
+    (tmp_path / "o").mkdir()
+    out = tmp_path / "o" / "weights.parquet"
+    argv = ["score", base.ds, "--calibration", base.calibration, "--out", out]
+    r = killed("weights.parquet", "before", 1, *argv, signal=sig)
+    assert r.returncode == code, r.stderr
+    assert "nothing written" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert list((tmp_path / "o").iterdir()) == []  # and it is true: no output, no staging
+
+
+@pytest.mark.slow
+def test_interrupted_training_names_the_resumable_run(tmp_path, base, clean_run):
+    out = tmp_path / "run"
+    r = killed("step_0000004", "before", 1, *_train(base, out), signal="int")
+    assert r.returncode == 130, r.stderr
+    text = " ".join(r.stderr.split())
+    assert "interrupted" in text and "step_0000002" in text and "Traceback" not in text, text
+    r = csdw(*_train(base, out))  # resumes
+    assert r.returncode == 0 and "resumed from step 2" in " ".join(r.stdout.split()), r.stdout
+    _same_run(out, clean_run)
 
 
 def _train(base: Base, out, steps=4):
