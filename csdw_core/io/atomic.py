@@ -11,7 +11,8 @@ so a crash, a kill or a validation error never leaves a half-written output.
   is an output of csdw: a directory carrying the marker file :data:`MARKER`
   (written into every directory :func:`atomic_dir` publishes, or by
   :func:`mark_output`) or lying inside one; a file that is a regular file, not
-  inside a LeRobot dataset, and, for parquet, carries ``csdw.*`` metadata.
+  inside a LeRobot dataset, and, for parquet, carries ``csdw.*`` metadata or lies
+  inside a marked directory (evaluation trials in a run).
   Anything else is refused without being touched, and the message does not
   suggest ``--overwrite``.
 * A directory is replaced by an atomic exchange (``renameat2(RENAME_EXCHANGE)``
@@ -100,14 +101,34 @@ def _is_write_failure(exc: OSError, staged: Path) -> bool:
 # ------------------------------------------------------------------ ownership
 
 
-_SIGNATURES = {"meta/csdw_ingest.json": "lerobot-dataset"}
-"""Files only csdw writes, recognising directory outputs made before markers existed."""
+_SIGNATURES = {
+    "meta/csdw_ingest.json": ("lerobot-dataset", None),
+    "train_config.json": ("training-run", "resume_key"),
+}
+"""Files only csdw writes (with a key they must hold), recognising directory outputs made
+before markers existed: relative path -> (kind, required top-level JSON key or None)."""
+
+
+def _signature(d: Path) -> str | None:
+    for rel, (kind, key) in _SIGNATURES.items():
+        f = d / rel
+        if not f.is_file():
+            continue
+        if key is None:
+            return kind
+        try:
+            data = json.loads(f.read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(data, dict) and key in data:
+            return kind
+    return None
 
 
 def _read_marker(d: Path) -> dict | None:
-    for rel, kind in _SIGNATURES.items():
-        if (d / rel).is_file() and not (d / MARKER).exists():
-            return {"tool": "csdw", "kind": kind}
+    if not (d / MARKER).exists():
+        kind = _signature(d) if d.is_dir() else None
+        return None if kind is None else {"tool": "csdw", "kind": kind}
     try:
         data = json.loads((d / MARKER).read_text())
     except (OSError, ValueError):
@@ -159,7 +180,7 @@ def is_own_output(path: str | Path, kind: str | None = None) -> bool:
                 meta = pq.read_schema(path).metadata or {}
             except Exception:  # a damaged parquet file is not ours to replace
                 return False
-            return any(k.startswith(b"csdw.") for k in meta)
+            return any(k.startswith(b"csdw.") for k in meta) or _inside_marked(path)
     return True
 
 
