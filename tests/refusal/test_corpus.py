@@ -571,7 +571,7 @@ def _outside30(info):
 
 
 V30_CASES = {
-    "calibrate_chunks_size_zero": (lambda i: i.update(chunks_size=0), "calibrate", ["chunks_size"], "item 9 (metadata)"),
+    "calibrate_chunks_size_zero": (lambda i: i.update(chunks_size=0), "calibrate", ["chunks_size"], None),
     "ingest_features_as_list": (lambda i: i.update(features=list(i["features"])), "ingest", ["features"], "item 9 (metadata)"),
     "calibrate_data_path_outside_root": (_outside30, "calibrate", ["data_path"], "item 10"),
     "ingest_data_path_outside_root": (_outside30, "ingest", ["data_path"], "item 10"),
@@ -582,7 +582,12 @@ V30_CASES = {
 @pytest.mark.parametrize(
     "name",
     [
-        pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=f"fixed by issue 11 {v[3]}"))
+        pytest.param(
+            n,
+            marks=[pytest.mark.xfail(strict=True, reason=f"fixed by issue 11 {v[3]}")]
+            if v[3]
+            else [],
+        )
         for n, v in V30_CASES.items()
     ],
 )
