@@ -9,7 +9,7 @@ import typer
 
 from csdw_core.cli.app import app, console
 from csdw_core.constants import SETTINGS
-from csdw_core.errors import ConfigError, OutputExistsError
+from csdw_core.errors import ConfigError
 
 
 @app.command("train")
@@ -75,23 +75,36 @@ def train_cmd(
     """Train a flow-matching policy under one supervision setting (paper eq. 7 for csdw)."""
     from csdw_core.io.configs import load_model
     from csdw_core.policy.configuration import TrainConfig
-    from csdw_core.policy.trainer import train
+    from csdw_core.policy.trainer import plan_run, train
     from csdw_core.settings import get_setting
 
     get_setting(setting, field="--setting")
+    # The refusal decision comes first and writes nothing: a --out that is not a csdw
+    # training run is refused here, before labels are built or data is read.
+    plan_run(out, overwrite)
     eps = None
     if episodes is not None:
         from csdw_core.io.lerobot_io import parse_episode_spec, read_info
 
         eps = tuple(parse_episode_spec(episodes, read_info(dataset).episode_indices))
     cfg = load_model(TrainConfig, config, steps=steps, seed=seed, device=device, train_episodes=eps)
+    inputs, initial_files = {}, {}
     if labels is None:
-        labels_src = _build_labels(
-            dataset, weights, calibration, channel_map, csdw_config, out, overwrite
-        )
+        labels_src, inputs = _build_labels(dataset, weights, calibration, channel_map, csdw_config)
+        initial_files = {"labels.parquet": lambda p: _write_labels(p, labels_src)}
     else:
         labels_src = labels
-    result = train(dataset, labels_src, weights, setting, out, cfg, overwrite=overwrite)
+    result = train(
+        dataset,
+        labels_src,
+        weights,
+        setting,
+        out,
+        cfg,
+        overwrite=overwrite,
+        inputs=inputs,
+        initial_files=initial_files,
+    )
     how = f"resumed from step {result.resumed_from}" if result.resumed_from else "from scratch"
     console.print(
         f"trained {setting} for {result.steps} steps ({how}); final loss {result.final_loss:.4f}, "
@@ -99,46 +112,48 @@ def train_cmd(
     )
 
 
-def _build_labels(dataset, weights, calibration, channel_map, csdw_config, out, overwrite):
-    """labels.parquet from the dataset + calibration + weights (the pipeline's labels stage).
+def _build_labels(dataset, weights, calibration, channel_map, csdw_config):
+    """The labels from the dataset + calibration + weights (the pipeline's labels stage).
 
-    Built afresh every time (it is deterministic and cheap) and kept in the run
-    directory; a run directory holding labels built from other inputs is refused
-    unless ``--overwrite``, so a corrected rerun never trains on stale labels.
+    Built in a temporary directory outside ``--out`` and returned in memory with
+    the fingerprints of the files they were built from: the trainer stores the
+    table in the run directory when the run directory appears, and the
+    fingerprints enter the run's resume key, so a corrected rerun never trains
+    on stale labels.
     """
     if calibration is None:
         raise ConfigError("pass --labels, or --calibration to build the labels", field="labels")
-    import filecmp
-    import os
     import tempfile
 
     from csdw_core.config import CsdwConfig
     from csdw_core.io.configs import load_model
+    from csdw_core.io.weights_io import read_labels
     from csdw_core.pipeline.stages import labels as labels_stage
+    from csdw_core.policy.trainer import fingerprint_path
 
+    scoring = load_model(CsdwConfig, csdw_config)
     params = labels_stage.Params(
         dataset=dataset,
         calibration=calibration,
         weights=weights,
-        scoring=load_model(CsdwConfig, csdw_config),
+        scoring=scoring,
         channel_map=channel_map,
         progress=True,
     )
-    path = out / labels_stage.FILE
-    out.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=out, prefix=".labels.") as tmp:
-        built = labels_stage.run(params, Path(tmp)).labels
-        if path.exists() and not overwrite:
-            if not filecmp.cmp(built, path, shallow=False):
-                raise OutputExistsError(
-                    f"{path} holds labels built from other inputs (weights, calibration or "
-                    "config); use a new --out or --overwrite",
-                    file=path,
-                    field="labels",
-                )
-        else:
-            os.replace(built, path)
-    return path
+    with tempfile.TemporaryDirectory(prefix="csdw-labels-") as tmp:
+        table = read_labels(labels_stage.run(params, Path(tmp)).labels)
+    inputs = {
+        "calibration": fingerprint_path(calibration),
+        "csdw_config": scoring.config_hash(),
+        "channel_map": None if channel_map is None else fingerprint_path(channel_map),
+    }
+    return table, inputs
+
+
+def _write_labels(path: Path, table) -> None:
+    from csdw_core.io.weights_io import write_label_table
+
+    write_label_table(path, table)
 
 
 @app.command("evaluate")

@@ -18,6 +18,7 @@ from synth import teleop_streams, write_synthetic_mcap
 from csdw_core.errors import IngestError, OutputExistsError
 from csdw_core.ingest import ingest_mcap
 from csdw_core.ingest import staging as S
+from csdw_core.io import atomic
 
 
 def _log(tmp_path: Path) -> Path:
@@ -51,7 +52,7 @@ def _start_ingest(tmp_path: Path) -> tuple[subprocess.Popen, Path]:
     for i in range(10):
         write_synthetic_mcap(logs / f"ep{i}.mcap", teleop_streams(8.0, seed=i))
     out = tmp_path / "ds"
-    code = _SCRIPT.format(tests=str(Path(__file__).parent), logs=[str(logs)], out=str(out))
+    code = _SCRIPT.format(tests=str(Path(__file__).parents[1]), logs=[str(logs)], out=str(out))
     proc = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
@@ -110,7 +111,7 @@ def test_overwrite_swaps_atomically_and_never_renames_the_old_output_away(tmp_pa
             raise AssertionError("the old output was renamed away: --out would be missing")
         return real_replace(src, dst)
 
-    monkeypatch.setattr(S.os, "replace", guarded)
+    monkeypatch.setattr(atomic.os, "replace", guarded)
     other = write_synthetic_mcap(tmp_path / "other.mcap", lag_streams(n=90, seed=5))
     ingest_mcap([other], lag_map(), out, FPS, overwrite=True, progress=False)
     meta = json.loads((out / "meta" / "csdw_ingest.json").read_text())
@@ -122,11 +123,11 @@ def test_dataset_stranded_between_two_renames_is_put_back(tmp_path):
     out = tmp_path / "ds"
     ingest_mcap([_log(tmp_path)], lag_map(), out, FPS, progress=False)
     before = _tree(out)
-    staging = tmp_path / ".ds.abc123.tmp"
-    staging.mkdir()
-    (staging / S.OWNER_FILE).write_text(
-        json.dumps({"pid": _dead_pid(), "host": __import__("socket").gethostname()})
+    # a staging directory named by a writer of this host that has died
+    staging = tmp_path / (
+        atomic._staging_prefix(out).replace(f"-{os.getpid()}-", f"-{_dead_pid()}-") + "abc.tmp"
     )
+    staging.mkdir()
     os.replace(out, staging / "ds.old")  # the fallback path was killed here
     removed, unknown = S.clean_stale(out)
     assert removed == [staging] and unknown == []
@@ -146,7 +147,7 @@ def test_overwrite_refuses_a_directory_ingest_did_not_make(tmp_path):
     out = tmp_path / "precious"
     out.mkdir()
     (out / "notes.txt").write_text("mine")
-    with pytest.raises(OutputExistsError, match="not a dataset written by csdw ingest"):
+    with pytest.raises(OutputExistsError, match="is not a csdw lerobot-dataset output"):
         ingest_mcap([_log(tmp_path)], lag_map(), out, FPS, overwrite=True, progress=False)
     assert _tree(out) == {"notes.txt": b"mine"}
     assert S.staging_dirs(out) == []
