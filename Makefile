@@ -12,6 +12,8 @@ export MPLBACKEND := Agg
 export MUJOCO_GL ?= egl
 export PREFECT_SERVER_ANALYTICS_ENABLED := false
 export HF_HUB_OFFLINE := 1
+# Compile the venv's bytecode at set-up: uncached imports were 65 % of `csdw calibrate` (issue 16).
+export UV_COMPILE_BYTECODE := 1
 
 VENV := .venv
 BIN := $(VENV)/bin
@@ -28,7 +30,7 @@ $(UV):
 
 $(STAMP): pyproject.toml uv.lock | $(UV)
 	@test -n "$(PYTHON312)" || { echo "Python 3.12 not found (needed by lerobot 0.6)"; exit 1; }
-	$(UV) sync --frozen
+	$(UV) sync --frozen --compile-bytecode
 	@touch $(STAMP)
 
 setup: $(STAMP)  ## create .venv/ from uv.lock (idempotent)

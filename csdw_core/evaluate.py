@@ -35,6 +35,7 @@ import pandas as pd
 from csdw_core.constants import TASK_STAGES
 from csdw_core.errors import ConfigError, CsdwError
 from csdw_core.io.atomic import atomic_path, write_text_atomic
+from csdw_core.threads import available_cores, resolve_threads
 
 COMMAND_HZ = 30.0
 """One env step is one command period (1/30 s)."""
@@ -202,7 +203,7 @@ def _trial_worker(args: dict[str, Any]) -> dict[str, Any]:
     """Pool entry point (module level, so ``spawn`` can import it)."""
     import torch
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(resolve_threads(args.get("threads")))
     policy = _load_cached(args["policy_dir"])
     video = Path(args["video"]) if args.get("video") else None
     try:
@@ -235,22 +236,16 @@ def _worker_init() -> None:
     import csdw_core.sim  # noqa: F401  (registers the envs in the worker)
 
 
-def available_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - non-Linux
-        return os.cpu_count() or 1
-
-
-TRIALS_PER_EXTRA_WORKER = 50
-"""Default pool sizing: a spawned worker costs ~10-15 s of imports on the 2-core dev machine
-while a trial takes ~0.5-1 s (benchmarks/bench_training.py), so a pool pays off only from
-about 50 trials per extra worker."""
+TRIALS_PER_EXTRA_WORKER = 8
+"""Default pool sizing, from issue 16's measurement on the shared 2-core machine with a
+bytecode-compiled venv: a spawned worker starts in 2.4-3.7 s, and two workers beat one
+from 8 trials (1.17x; 1.46x at 32 trials). So one extra worker per 8 trials, at most
+one per available core."""
 
 
 def default_workers(trials: int) -> int:
-    """Processes for ``trials`` rollouts when none is asked for: 1 below ~50 trials per worker."""
-    return max(1, min(available_cores(), trials // TRIALS_PER_EXTRA_WORKER))
+    """Processes for ``trials`` rollouts when none is asked for: 1 + one per 8 trials, at most the cores."""
+    return max(1, min(available_cores(), 1 + trials // TRIALS_PER_EXTRA_WORKER))
 
 
 def evaluate(
@@ -316,6 +311,7 @@ def evaluate(
             "trial": i,
             "sim_config": sim_config,
             "max_steps": max_steps,
+            "threads": resolve_threads(workers=n_workers),
             "video": str(out / "videos" / f"trial_{i:03d}_seed_{seed + i}.mp4")
             if i < videos
             else None,

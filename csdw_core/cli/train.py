@@ -139,7 +139,11 @@ def evaluate_cmd(
         int, typer.Option("--seed", help="First trial seed (same for every setting).")
     ] = 0,
     workers: Annotated[
-        int | None, typer.Option("--workers", help="Parallel processes (default: available cores).")
+        int | None,
+        typer.Option(
+            "--workers",
+            help="Parallel processes (default: 1 + one per 8 trials, at most the available cores; one torch thread each on <= 2 cores per worker, $CSDW_TORCH_THREADS overrides).",
+        ),
     ] = None,
     videos: Annotated[int, typer.Option("--videos", help="Record MP4s of the first K trials.")] = 0,
     max_steps: Annotated[

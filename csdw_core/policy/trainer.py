@@ -46,6 +46,7 @@ from csdw_core.policy.configuration import TrainConfig
 from csdw_core.policy.data import TrainingSet, load_training_set
 from csdw_core.policy.loss import weighted_flow_loss
 from csdw_core.policy.modeling import ACTION_IS_PAD, ACTION_WEIGHT, FlowMatchingPolicy
+from csdw_core.threads import torch_threads
 
 Callback = Callable[[int, dict[str, float]], None]
 
@@ -228,18 +229,16 @@ def _torch_settings(cfg: TrainConfig):
 
 
 def _torch_settings_unlocked(cfg: TrainConfig):
-    old_threads = torch.get_num_threads()
     old_det = torch.are_deterministic_algorithms_enabled()
     old_warn = torch.is_deterministic_algorithms_warn_only_enabled()
-    try:
-        if cfg.num_threads:
-            torch.set_num_threads(cfg.num_threads)
-        if cfg.deterministic:
-            torch.use_deterministic_algorithms(True, warn_only=True)
-        yield
-    finally:
-        torch.set_num_threads(old_threads)
-        torch.use_deterministic_algorithms(old_det, warn_only=old_warn)
+    # the one thread policy (csdw_core/threads.py): 1 thread on <= 2 cores unless asked
+    with torch_threads(cfg.num_threads):
+        try:
+            if cfg.deterministic:
+                torch.use_deterministic_algorithms(True, warn_only=True)
+            yield
+        finally:
+            torch.use_deterministic_algorithms(old_det, warn_only=old_warn)
 
 
 def fit(
