@@ -12,10 +12,16 @@
    frame values of every training frame.
 
 The result, :class:`Calibration`, is what ``calibration.json`` holds.
+
+Memory is bounded: the passes stream the episodes (nothing per episode is kept
+but its index and a digest), and every percentile comes from a
+:class:`QuantileSketch`, exact up to :data:`EXACT_CAPACITY` values per statistic
+and with a guaranteed rank error beyond. Time is linear in frames.
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -25,24 +31,37 @@ from csdw_core.calibration_model import (
     Calibration,
     ChannelArrays,
     ChannelCalibration,
+    NoActiveChannelError,
     calibrated_streams,
     check_episode,
 )
 from csdw_core.config import CsdwConfig
 from csdw_core.constants import ACTION
-from csdw_core.episodes import EpisodeSource, iterate
+from csdw_core.episodes import (
+    MIN_EPISODE_FRAMES,
+    Episode,
+    EpisodeFingerprint,
+    EpisodeSource,
+    ShortEpisodeWarning,
+    iterate,
+)
 from csdw_core.errors import ConfigError, DatasetError
 from csdw_core.scoring import raw_profiles
 
 __all__ = [
     "CALIBRATION_VERSION",
+    "EXACT_CAPACITY",
+    "SKETCH_CAPACITY",
     "Calibration",
     "ChannelArrays",
     "ChannelCalibration",
+    "NoActiveChannelError",
+    "QuantileSketch",
     "calibrate",
     "calibrated_streams",
     "check_episode",
     "cue_scale",
+    "weighted_percentile",
 ]
 
 _MAD_TO_STD = 1.4826
@@ -103,15 +122,196 @@ def _caught_up_lag(corr: np.ndarray, best: int, tol: float) -> int:
     return int(np.clip(np.ceil(k_star - tol), 1, len(corr)))
 
 
-def _robust_std(x: np.ndarray) -> float:
+# ---------------------------------------------------------------------------------------
+# bounded-memory quantiles
+
+EXACT_CAPACITY = 1 << 17
+"""Values a :class:`QuantileSketch` keeps exactly (131,072, about 87 episodes of 1,500 frames)."""
+SKETCH_CAPACITY = 1 << 15
+"""Values a compacted level of a :class:`QuantileSketch` holds before it is compacted again."""
+
+
+class QuantileSketch:
+    """Mergeable summary of a 1-D stream for percentiles, in memory bounded by the capacities.
+
+    Up to ``exact_capacity`` values are kept exactly: percentiles are then
+    ``np.percentile`` of the values themselves (bit-identical to holding the whole
+    stream). Beyond that, a deterministic compactor (Manku, Rajagopalan and Lindsay
+    1998): level ``h`` holds values of weight ``2**h``; a level over its capacity is
+    sorted and every other value (alternating offsets) moves up one level with twice
+    the weight, an odd value staying behind. One compaction of weight ``w`` moves the
+    rank of any value by at most ``w``, so :attr:`rank_error`, the sum over all
+    compactions, bounds the rank error of every query: for every ``y``,
+    ``|#{sketch <= y} - #{stream <= y}| <= rank_error``. In the worst case
+    ``rank_error / n <= 1 / exact_capacity + log2(n / capacity) / capacity``
+    (about 2.6e-4 at 10^7 values with the defaults); memory is at most
+    ``exact_capacity + capacity * (1 + log2(n / capacity))`` values.
+
+    Args:
+        dtype: the dtype values are stored in (``float32`` halves the memory where
+            the statistics were float32 before).
+        exact_capacity: values of weight 1 held before the first compaction.
+        capacity: values per compacted level.
+    """
+
+    def __init__(
+        self,
+        dtype: np.dtype | type = np.float64,
+        *,
+        exact_capacity: int = EXACT_CAPACITY,
+        capacity: int = SKETCH_CAPACITY,
+    ) -> None:
+        if exact_capacity < 2 or capacity < 2:
+            raise ConfigError(
+                f"sketch capacities must be >= 2, got {exact_capacity}, {capacity}",
+                field="sketch_capacity",
+            )
+        self.dtype = np.dtype(dtype)
+        self.exact_capacity = int(exact_capacity)
+        self.capacity = int(capacity)
+        self._levels: list[list[np.ndarray]] = [[]]
+        self._sizes: list[int] = [0]
+        self._offsets: list[int] = [0]
+        self.n = 0
+        """Number of values added (the total weight)."""
+        self.rank_error = 0
+        """Guaranteed bound on the rank error of any query (0 while exact)."""
+        self.max = -np.inf
+        """The largest value added (exact)."""
+
+    @property
+    def exact(self) -> bool:
+        """True while every value is held (no compaction yet)."""
+        return self.rank_error == 0
+
+    @property
+    def relative_rank_error(self) -> float:
+        """:attr:`rank_error` / :attr:`n` (0 while exact)."""
+        return self.rank_error / self.n if self.n else 0.0
+
+    @property
+    def stored(self) -> int:
+        """Values held now."""
+        return sum(self._sizes)
+
+    def add(self, values: np.ndarray) -> None:
+        """Add the values of ``values`` (any shape; copied, in :attr:`dtype`)."""
+        v = np.array(values, dtype=self.dtype).ravel()
+        if v.size == 0:
+            return
+        self.n += int(v.size)
+        self.max = max(self.max, float(v.max()))
+        self._levels[0].append(v)
+        self._sizes[0] += int(v.size)
+        h = 0
+        while h < len(self._levels) and self._sizes[h] > (
+            self.exact_capacity if h == 0 else self.capacity
+        ):
+            self._compact(h)
+            h += 1
+
+    def _compact(self, h: int) -> None:
+        buf = np.sort(np.concatenate(self._levels[h]))
+        rest = buf[-1:] if buf.size % 2 else buf[:0]
+        if buf.size % 2:
+            buf = buf[:-1]
+        up = buf[self._offsets[h] :: 2].copy()
+        self._offsets[h] ^= 1
+        self._levels[h] = [rest] if rest.size else []
+        self._sizes[h] = int(rest.size)
+        self.rank_error += 1 << h
+        if h + 1 == len(self._levels):
+            self._levels.append([])
+            self._sizes.append(0)
+            self._offsets.append(0)
+        self._levels[h + 1].append(up)
+        self._sizes[h + 1] += int(up.size)
+
+    def weighted(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """``(values, weights)`` of what is held; ``weights`` is None while exact (all 1)."""
+        vals = [v for level in self._levels for v in level]
+        values = np.concatenate(vals) if vals else np.zeros(0, dtype=self.dtype)
+        if self.exact:
+            return values, None
+        weights = np.concatenate(
+            [
+                np.full(v.size, 1 << h, dtype=np.int64)
+                for h, lv in enumerate(self._levels)
+                for v in lv
+            ]
+        )
+        return values, weights
+
+
+def combined(sketches: Sequence[QuantileSketch]) -> tuple[np.ndarray, np.ndarray | None, int]:
+    """The union of several sketches (their merge): ``(values, weights or None, rank_error)``."""
+    parts = [sk.weighted() for sk in sketches]
+    values = np.concatenate([v for v, _ in parts])
+    if all(w is None for _, w in parts):
+        return values, None, 0
+    weights = np.concatenate(
+        [np.ones(v.size, dtype=np.int64) if w is None else w for v, w in parts]
+    )
+    return values, weights, sum(sk.rank_error for sk in sketches)
+
+
+def weighted_percentile(
+    values: np.ndarray, weights: np.ndarray | None, q: float | Sequence[float]
+) -> np.ndarray | float:
+    """``np.percentile(values, q)`` (linear interpolation) of values repeated ``weights`` times.
+
+    ``weights`` None is ``np.percentile`` itself (bit-identical). Otherwise the
+    order statistics at ranks ``floor(p)`` and ``floor(p) + 1``, ``p = q/100 (n - 1)``,
+    ``n = sum(weights)``, are found on the cumulative weights and interpolated.
+    """
+    if weights is None:
+        return np.percentile(values, q)
+    order = np.argsort(values, kind="stable")
+    v = np.asarray(values, dtype=np.float64)[order]
+    cw = np.cumsum(weights[order])
+    n = int(cw[-1])
+    pos = np.asarray(q, dtype=np.float64) / 100.0 * (n - 1)
+    lo = np.floor(pos)
+    frac = pos - lo
+    i_lo = np.searchsorted(cw, lo, side="right")
+    i_hi = np.searchsorted(cw, np.minimum(lo + 1, n - 1), side="right")
+    out = v[i_lo] + (v[i_hi] - v[i_lo]) * frac
+    return float(out) if np.ndim(out) == 0 else out
+
+
+def _robust_std(x: np.ndarray, weights: np.ndarray | None = None) -> float:
+    """``1.4826 * MAD`` of ``x`` (each value counted ``weights`` times)."""
     if x.size == 0:
         return 0.0
-    med = np.median(x)
-    return float(_MAD_TO_STD * np.median(np.abs(x - med)))
+    if weights is None:
+        med = np.median(x)
+        return float(_MAD_TO_STD * np.median(np.abs(x - med)))
+    med = weighted_percentile(x, weights, 50.0)
+    return float(_MAD_TO_STD * weighted_percentile(np.abs(x - med), weights, 50.0))
 
 
-def _concat(chunks: list[np.ndarray]) -> np.ndarray:
-    return np.concatenate(chunks) if chunks else np.zeros(0)
+def _skip_short(ep: Episode, num_ch: int, skipped: list[int] | None) -> bool:
+    """Validate ``ep``; True (and record it in ``skipped`` when given) when it is too short."""
+    check_episode(ep, num_ch, min_frames=1)
+    if ep.num_frames >= MIN_EPISODE_FRAMES:
+        return False
+    if skipped is not None:
+        skipped.append(int(ep.episode_index))
+    return True
+
+
+def _inactive_reason(
+    span_u: float, span_s: float, identical: bool, max_abs_corr: float, eps: float
+) -> str | None:
+    if span_u <= eps:
+        return f"constant command (command range {span_u:.3g} <= range_epsilon {eps:.3g})"
+    if span_s <= eps:
+        return f"constant state (state range {span_s:.3g} <= range_epsilon {eps:.3g})"
+    if identical:
+        return "command identical to state on every frame (is the command a copy of the state?)"
+    if max_abs_corr == 0:
+        return "command and state changes never correlate"
+    return None
 
 
 def calibrate(
@@ -122,8 +322,16 @@ def calibrate(
     cfg: CsdwConfig,
     *,
     progress: Callable[[int], None] | None = None,
+    exact_capacity: int = EXACT_CAPACITY,
+    sketch_capacity: int = SKETCH_CAPACITY,
 ) -> Calibration:
     """Calibrate every paired channel from the training episodes (DESIGN 3.1, 3.3).
+
+    Three streaming passes (each statistic needs the previous pass's result); memory
+    does not grow with the number of episodes: every percentile comes from a
+    :class:`QuantileSketch`, exact (bit-identical to holding all values) up to
+    ``exact_capacity`` values per statistic, with a guaranteed rank error beyond
+    (the largest relative bound used is ``Calibration.quantile_rank_error``).
 
     Args:
         episodes: the training episodes, re-iterable (three passes are made).
@@ -133,11 +341,17 @@ def calibrate(
         cfg: the config.
         progress: called with the number of episodes just processed (3 passes, so a
             progress bar should expect ``3 * num_episodes``).
+        exact_capacity: values per statistic kept exactly (see :class:`QuantileSketch`).
+        sketch_capacity: values per compacted sketch level.
 
     Returns:
-        The :class:`Calibration`. Raises ``DatasetError`` (naming episode and field)
-        for NaN/inf, episodes shorter than two frames, zero paired channels, or no
-        episodes at all; ``ConfigError`` for inconsistent arguments.
+        The :class:`Calibration`. Episodes shorter than :data:`MIN_EPISODE_FRAMES`
+        are skipped with a :class:`ShortEpisodeWarning` and listed in
+        ``skipped_episodes``. Raises ``DatasetError`` (naming episode and field) for
+        NaN/inf, zero paired channels, no episode long enough, or no episodes at
+        all; :class:`NoActiveChannelError` when no paired channel is active (every
+        weight would be 1), listing each channel's reason; ``ConfigError`` for
+        inconsistent arguments.
     """
     names = list(channel_names)
     grip = [bool(g) for g in is_gripper]
@@ -153,25 +367,40 @@ def calibrate(
     k_max = cfg.k_max_frames(fps)
     tick = progress or (lambda n: None)
 
+    def sketch(dtype: type = np.float64) -> QuantileSketch:
+        return QuantileSketch(dtype, exact_capacity=exact_capacity, capacity=sketch_capacity)
+
+    rank_errors: list[float] = []
+
     # ---- pass 1 -----------------------------------------------------------------------
     pos_corr = _LagCorr(np.arange(1, k_max + 1), num_ch)
     chg_corr = _LagCorr(np.arange(0, k_max + 1), num_ch)
-    vals_u: list[np.ndarray] = []
-    vals_s: list[np.ndarray] = []
+    sk_u = [sketch() for _ in range(num_ch)]
+    sk_s = [sketch() for _ in range(num_ch)]
+    identical = np.ones(num_ch, dtype=bool)
     zero_u = np.zeros(num_ch)
     zero_s = np.zeros(num_ch)
     steps = 0
     min_step_u = np.full(num_ch, np.inf)
     min_step_s = np.full(num_ch, np.inf)
     ep_ids: list[int] = []
+    skipped: list[int] = []
+    fingerprint = EpisodeFingerprint()
     frames = 0
+    longest = 0
     for ep in iterate(episodes):
-        check_episode(ep, num_ch)
+        tick(1)
+        if _skip_short(ep, num_ch, skipped):
+            continue
         ep_ids.append(int(ep.episode_index))
+        fingerprint.add(ep)
         frames += ep.num_frames
+        longest = max(longest, ep.num_frames)
         uu, ss = ep.command, ep.state
-        vals_u.append(uu)
-        vals_s.append(ss)
+        for j in range(num_ch):
+            sk_u[j].add(uu[:, j])
+            sk_s[j].add(ss[:, j])
+        identical &= (uu == ss).all(axis=0)
         pos_corr.add(uu, ss)
         du, ds = np.diff(uu, axis=0), np.diff(ss, axis=0)
         chg_corr.add(du, ds)
@@ -182,15 +411,29 @@ def calibrate(
             tiny = 1e-12 * (np.abs(steps_arr).max(axis=0) + 1e-300)
             masked = np.where(steps_arr > tiny, steps_arr, np.inf)
             np.minimum(acc, masked.min(axis=0), out=acc)
-        tick(1)
+    if skipped:
+        warnings.warn(
+            f"calibration skipped {len(skipped)} episode(s) shorter than {MIN_EPISODE_FRAMES} "
+            f"frames: {skipped[:10]}{' ...' if len(skipped) > 10 else ''}",
+            ShortEpisodeWarning,
+            stacklevel=2,
+        )
     if not ep_ids:
+        if skipped:
+            raise DatasetError(
+                f"every training episode ({len(skipped)}) is shorter than "
+                f"{MIN_EPISODE_FRAMES} frames: nothing to calibrate from",
+                episode=skipped[0],
+                field="episodes",
+            )
         raise DatasetError("no training episodes to calibrate from", field="episodes")
-    all_u = np.concatenate(vals_u)
-    all_s = np.concatenate(vals_s)
-    del vals_u, vals_s
     pct = [cfg.range_lo_percentile, cfg.range_hi_percentile]
-    lo_u, hi_u = np.percentile(all_u, pct, axis=0)
-    lo_s, hi_s = np.percentile(all_s, pct, axis=0)
+    lo_u, hi_u, lo_s, hi_s = (np.zeros(num_ch) for _ in range(4))
+    for j in range(num_ch):
+        for sk, lo, hi in ((sk_u[j], lo_u, hi_u), (sk_s[j], lo_s, hi_s)):
+            vals, w = sk.weighted()
+            lo[j], hi[j] = weighted_percentile(vals, w, pct)
+            rank_errors.append(sk.relative_rank_error)
 
     cc = chg_corr.corr()  # (K+1, J) lags 0..K
     peak = np.argmax(np.abs(cc), axis=0)
@@ -211,19 +454,26 @@ def calibrate(
             ]
         )
 
+    # a lag no calibrating episode covers was never measured (its correlation is 0)
+    k_j = np.minimum(k_j, longest - 1)
+    if cfg.k_bar is not None and cfg.k_bar > longest:
+        raise ConfigError(
+            f"k_bar {cfg.k_bar} exceeds the longest training episode ({longest} frames)",
+            field="k_bar",
+        )
+
     quantised_u = zero_u / max(steps, 1) >= cfg.quantised_repeat_fraction
     quantised_s = zero_s / max(steps, 1) >= cfg.quantised_repeat_fraction
 
     channels: list[dict] = []
     for j in range(num_ch):
-        span_u, span_s = hi_u[j] - lo_u[j], hi_s[j] - lo_s[j]
-        reason = None
-        if span_u <= cfg.range_epsilon:
-            reason = f"command range {span_u:.3g} <= range_epsilon"
-        elif span_s <= cfg.range_epsilon:
-            reason = f"state range {span_s:.3g} <= range_epsilon"
-        elif np.abs(cc[:, j]).max() == 0:
-            reason = "command and state changes never correlate"
+        reason = _inactive_reason(
+            hi_u[j] - lo_u[j],
+            hi_s[j] - lo_s[j],
+            bool(identical[j]),
+            float(np.abs(cc[:, j]).max()),
+            cfg.range_epsilon,
+        )
         lo_c, hi_c, lo_st, hi_st = lo_u[j], hi_u[j], lo_s[j], hi_s[j]
         shared = False
         if reason is None and not grip[j] and polarity[j] > 0:
@@ -234,9 +484,10 @@ def calibrate(
                 cfg.range_mode == "auto" and iou >= cfg.range_overlap_min
             )
         if shared:
-            both = np.concatenate([all_u[:, j], all_s[:, j]])
-            lo_c, hi_c = np.percentile(both, pct)
+            vals, w, err = combined([sk_u[j], sk_s[j]])
+            lo_c, hi_c = weighted_percentile(vals, w, pct)
             lo_st, hi_st = lo_c, hi_c
+            rank_errors.append(err / (sk_u[j].n + sk_s[j].n))
         channels.append(
             dict(
                 name=names[j],
@@ -254,9 +505,12 @@ def calibrate(
                 response_corr=float(k_corr[j]),
             )
         )
+    del sk_u, sk_s
+    reasons = {c["name"]: c["inactive_reason"] for c in channels if not c["active"]}
+    if len(reasons) == num_ch:
+        raise NoActiveChannelError(reasons)
     q_u_raw = np.where(quantised_u & np.isfinite(min_step_u), min_step_u, 0.0)
     q_s_raw = np.where(quantised_s & np.isfinite(min_step_s), min_step_s, 0.0)
-    del all_u, all_s
 
     # provisional calibration (noise terms 0) to get calibrated streams
     provisional = Calibration(
@@ -277,7 +531,8 @@ def calibrate(
         cue_scales={"r": 1.0, "E": 1.0, "dE": 1.0},
         config_hash=cfg.config_hash(),
         episodes=ep_ids,
-        inactive=[],
+        inactive=list(reasons),
+        inactive_reasons=reasons,
     )
     arr = provisional.arrays()
     q_u = q_u_raw / arr.span_u
@@ -285,52 +540,65 @@ def calibrate(
     static_thr = np.maximum(cfg.static_threshold, 1.1 * q_u)
 
     # ---- pass 2 -----------------------------------------------------------------------
-    jit: list[list[np.ndarray]] = [[] for _ in range(num_ch)]
-    resid: list[np.ndarray] = []
-    speed: list[np.ndarray] = []
-    gaps: list[np.ndarray] = []
+    # float32, as the statistics were held before they were sketched
+    sk_jit = [sketch(np.float32) for _ in range(num_ch)]
+    sk_res = [sketch(np.float32) for _ in range(num_ch)]
+    sk_speed = [sketch(np.float32) for _ in range(num_ch)]
+    sk_gap = [sketch(np.float32) for _ in range(num_ch)]
     for ep in iterate(episodes):
-        check_episode(ep, num_ch)
+        tick(1)
+        if _skip_short(ep, num_ch, None):
+            continue
         u, s = calibrated_streams(ep.command, ep.state, arr)
         du, ds = np.diff(u, axis=0), np.diff(s, axis=0)
         static = np.abs(du) <= static_thr
-        for j in range(num_ch):
-            jit[j].append(ds[static[:, j], j].astype(np.float32))
         t = u.shape[0]
-        r_ep = np.full((t, num_ch), np.nan, dtype=np.float32)
         for j in range(num_ch):
+            sk_jit[j].add(ds[static[:, j], j])
             k = int(arr.k[j])
             if t > k:
-                r_ep[: t - k, j] = np.abs(u[: t - k, j] - s[k:, j])
-        resid.append(r_ep)
-        speed.append(np.abs(ds).astype(np.float32))
-        gaps.append(np.abs(u - s).astype(np.float32))
-        tick(1)
-    resid_all = np.concatenate(resid)
-    speed_all = np.concatenate(speed)
-    gaps_all = np.concatenate(gaps)
-    del resid, speed, gaps
+                sk_res[j].add(np.abs(u[: t - k, j] - s[k:, j]))
+        speed = np.abs(ds)
+        gaps = np.abs(u - s)
+        for j in range(num_ch):
+            sk_speed[j].add(speed[:, j])
+            sk_gap[j].add(gaps[:, j])
     for j, c in enumerate(channels):
-        jitter = cfg.jitter_multiplier * _robust_std(_concat(jit[j]).astype(np.float64))
+        vals, w = sk_jit[j].weighted()
+        jitter = cfg.jitter_multiplier * _robust_std(vals.astype(np.float64), w)
         quantum = cfg.quantum_multiplier * max(q_u[j], q_s[j])
-        rj = resid_all[:, j]
-        rj = rj[np.isfinite(rj)]
-        residual = float(np.median(rj)) if rj.size else 0.0
+        vals, w = sk_res[j].weighted()
+        if vals.size == 0:
+            residual = 0.0
+        elif w is None:
+            residual = float(np.median(vals))
+        else:
+            residual = float(weighted_percentile(vals, w, 50.0))
         if cfg.noise_floor == "combined":
             nu = max(jitter, quantum, residual)
         else:
             nu = jitter
-        sp = speed_all[:, j].astype(np.float64)
+        vals, w = sk_speed[j].weighted()
+        sp = vals.astype(np.float64)
         # Changes below numerical precision are not motion: a state held exactly
         # still (or its float complement 1 - S) must not count as moving.
-        moving = sp[sp > max(jitter, cfg.range_epsilon)]
-        if moving.size:
-            v = float(np.percentile(moving, cfg.response_rate_percentile))
+        moving = sp > max(jitter, cfg.range_epsilon)
+        if moving.any():
+            v = float(
+                weighted_percentile(sp[moving], _sel(w, moving), cfg.response_rate_percentile)
+            )
         else:
-            v = float(sp.max()) if sp.size else 0.0
-        gx = gaps_all[:, j].astype(np.float64) - nu
-        gx = gx[gx > 0]
-        gap_scale = float(np.percentile(gx, cfg.gap_scale_percentile)) if gx.size else 0.0
+            v = float(sk_speed[j].max) if sk_speed[j].n else 0.0
+        vals, w = sk_gap[j].weighted()
+        gx = vals.astype(np.float64) - nu
+        above = gx > 0
+        gap_scale = (
+            float(weighted_percentile(gx[above], _sel(w, above), cfg.gap_scale_percentile))
+            if above.any()
+            else 0.0
+        )
+        for group in (sk_jit, sk_res, sk_speed, sk_gap):
+            rank_errors.append(group[j].relative_rank_error)
         c.update(
             noise_floor=float(nu) if c["active"] else 0.0,
             noise_jitter=float(jitter),
@@ -339,7 +607,7 @@ def calibrate(
             response_rate=v if v > 0 else 1e-12,
             gap_scale=gap_scale if gap_scale > 0 else 1.0,
         )
-    del resid_all, speed_all, gaps_all, jit
+    del sk_jit, sk_res, sk_speed, sk_gap
 
     active_k = [c["response_frames"] for c in channels if c["active"]]
     k_bar = cfg.k_bar or (max(1, round(float(np.median(active_k)))) if active_k else 1)
@@ -351,35 +619,56 @@ def calibrate(
         cue_scales={"r": 1.0, "E": 1.0, "dE": 1.0},
         config_hash=cfg.config_hash(),
         episodes=ep_ids,
-        inactive=[c.name for c in chan_models if not c.active],
+        inactive=list(reasons),
+        inactive_reasons=reasons,
         num_frames=frames,
+        skipped_episodes=skipped,
+        k_max_frames=k_max,
+        longest_episode_frames=longest,
+        episodes_fingerprint=fingerprint.hexdigest(),
     )
 
     # ---- pass 3: cue scales -----------------------------------------------------------
-    prof: dict[str, list[np.ndarray]] = {"r": [], "E": [], "dE": []}
+    prof = {key: sketch() for key in ("r", "E", "dE")}
     for ep in iterate(episodes):
-        raw = raw_profiles(ep, partial, cfg)
-        for key in prof:
-            prof[key].append(raw[key])
         tick(1)
-    scales = {key: cue_scale(np.concatenate(v), cfg) for key, v in prof.items()}
-    return partial.model_copy(update={"cue_scales": scales})
+        if _skip_short(ep, num_ch, None):
+            continue
+        raw = raw_profiles(ep, partial, cfg)
+        for key, sk in prof.items():
+            sk.add(raw[key])
+    scales = {}
+    for key, sk in prof.items():
+        vals, w = sk.weighted()
+        scales[key] = cue_scale(vals, cfg, weights=w)
+        rank_errors.append(sk.relative_rank_error)
+    data = partial.model_dump()
+    data.update(cue_scales=scales, quantile_rank_error=float(max(rank_errors, default=0.0)))
+    return Calibration.model_validate(data)
 
 
-def cue_scale(values: np.ndarray, cfg: CsdwConfig) -> float:
+def _sel(weights: np.ndarray | None, mask: np.ndarray) -> np.ndarray | None:
+    return None if weights is None else weights[mask]
+
+
+def cue_scale(values: np.ndarray, cfg: CsdwConfig, *, weights: np.ndarray | None = None) -> float:
     """Dataset-level scale of one profile (DESIGN 3.3).
 
     ``cue_percentile`` (99th) of ``values`` over all training frames, zeros
     included (``cue_scale_values='all'``) or of the positive values only
     (literal). When that is 0, the ``cue_fallback_percentile`` (95th) of the
     positive values; 1.0 when no value is positive (every profile is then 0).
+    ``weights`` (a :class:`QuantileSketch`'s) counts each value that many times.
     """
     values = np.asarray(values, dtype=np.float64)
-    pos = values[values > 0]
+    is_pos = values > 0
+    pos = values[is_pos]
     if pos.size == 0:
         return 1.0
-    base = values if cfg.cue_scale_values == "all" else pos
-    scale = float(np.percentile(base, cfg.cue_percentile))
+    base, w_base = (
+        (values, weights) if cfg.cue_scale_values == "all" else (pos, _sel(weights, is_pos))
+    )
+    scale = float(weighted_percentile(base, w_base, cfg.cue_percentile))
     if scale <= 0:
-        scale = float(np.percentile(pos, cfg.cue_fallback_percentile))
+        scale = float(weighted_percentile(pos, _sel(weights, is_pos), cfg.cue_fallback_percentile))
     return scale if scale > 0 else 1.0

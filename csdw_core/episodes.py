@@ -8,6 +8,7 @@ raw, in each stream's own units; calibration maps them to [0, 1].
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 
@@ -59,7 +60,7 @@ class Episode:
 EpisodeSource = Callable[[], Iterator[Episode]] | Iterable[Episode]
 """Something that yields episodes, possibly more than once.
 
-Calibration makes two passes (channel statistics, then cue scales), so it takes
+Calibration makes three passes (raw statistics, calibrated statistics, cue scales), so it takes
 either a re-iterable (a list) or a zero-argument callable returning a fresh
 iterator (streaming from disk, so memory stays bounded).
 """
@@ -70,3 +71,43 @@ def iterate(source: EpisodeSource) -> Iterator[Episode]:
     if callable(source):
         return iter(source())
     return iter(source)
+
+
+MIN_EPISODE_FRAMES = 3
+"""Shortest episode calibration uses: a change (two frames) and a state response to it
+one frame later. Shorter episodes (one- and two-frame ones) are skipped with a count and
+a :class:`ShortEpisodeWarning`; calibration refuses when none is left."""
+
+
+class ShortEpisodeWarning(UserWarning):
+    """Episodes were skipped because they are too short to calibrate or to score."""
+
+
+class EpisodeFingerprint:
+    """Order-independent digest of a set of episodes (indices, shapes and values).
+
+    ``add`` each episode once; :meth:`hexdigest` is the sha256 (first 16 hex digits)
+    of the sorted per-episode digests, so any iteration order gives the same result.
+    Memory: 32 bytes per episode.
+    """
+
+    def __init__(self) -> None:
+        self._digests: dict[int, bytes] = {}
+
+    def add(self, ep: Episode) -> None:
+        """Digest ``ep``: ``episode_index``, ``(T, J)`` and the float64 command and state."""
+        h = hashlib.sha256()
+        h.update(np.asarray([ep.episode_index, *ep.command.shape], dtype=np.int64).tobytes())
+        h.update(np.ascontiguousarray(ep.command, dtype=np.float64).tobytes())
+        h.update(np.ascontiguousarray(ep.state, dtype=np.float64).tobytes())
+        self._digests[int(ep.episode_index)] = h.digest()
+
+    def __len__(self) -> int:
+        return len(self._digests)
+
+    def hexdigest(self) -> str:
+        h = hashlib.sha256()
+        for index in sorted(self._digests):
+            h.update(np.int64(index).tobytes())
+            h.update(self._digests[index])
+        return h.hexdigest()[:16]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import synthetic as syn
 
-from csdw_core.calibration import calibrate
+from csdw_core.calibration import NoActiveChannelError, calibrate
 from csdw_core.config import CsdwConfig
 from csdw_core.episodes import Episode
 from csdw_core.scoring import channel_scores, score_episode
@@ -90,7 +90,7 @@ def test_pure_sensor_noise_gets_weight_exactly_one(calib):
     assert np.all(fs.X == 0.0) and np.all(fs.score == 0.0)
 
 
-def test_noise_only_dataset_marks_channel_inactive_and_weights_one():
+def test_noise_only_dataset_is_refused_naming_each_channels_reason():
     rng = np.random.default_rng(1)
     eps = [
         Episode(
@@ -100,11 +100,28 @@ def test_noise_only_dataset_marks_channel_inactive_and_weights_one():
         )
         for i in range(3)
     ]
+    with pytest.raises(NoActiveChannelError, match="no paired channel is active") as info:
+        calibrate(eps, ["a", "b"], [False, False], syn.FPS, CFG)
+    assert sorted(info.value.reasons) == ["a", "b"]
+    assert all(r.startswith("constant command") for r in info.value.reasons.values())
+    assert info.value.field == "action" and info.value.exit_code == 2
+
+
+def test_noise_only_channel_beside_a_tracking_one_is_inactive_and_scores_zero():
+    rng = np.random.default_rng(1)
+    track = syn.tracking_episodes(3, 100, 1, k=2, seed=5)
+    eps = [
+        Episode(
+            episode_index=i,
+            command=np.column_stack([ep.command[:, 0], np.full(100, 0.3)]),
+            state=np.column_stack([ep.state[:, 0], 0.3 + rng.normal(0, 0.01, 100)]),
+        )
+        for i, ep in enumerate(track)
+    ]
     cal = calibrate(eps, ["a", "b"], [False, False], syn.FPS, CFG)
-    assert cal.inactive == ["a", "b"]
-    assert all("command range" in c.inactive_reason for c in cal.channels)
-    fs = score_episode(eps[0], cal, CFG)
-    assert np.all(fs.weight == 1.0)
+    assert cal.inactive == ["b"] and cal.channels[0].active
+    assert cal.inactive_reasons["b"].startswith("constant command")
+    assert channel_scores(eps[0], cal, CFG).X[:, 1].max() == 0.0
 
 
 def test_wall_outweighs_tracking(calib):

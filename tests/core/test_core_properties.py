@@ -8,9 +8,9 @@ import synthetic as syn
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from csdw_core.calibration import calibrate
+from csdw_core.calibration import NoActiveChannelError, calibrate
 from csdw_core.config import CsdwConfig
-from csdw_core.episodes import Episode
+from csdw_core.episodes import Episode, ShortEpisodeWarning
 from csdw_core.errors import DatasetError
 from csdw_core.scoring import channel_scores, score_episode
 
@@ -136,26 +136,36 @@ def test_no_nan_on_constant_channels_and_two_frame_episodes(seed, const, t_len):
             assert np.all(cs.X[:, 1] == 0)
 
 
-def test_all_constant_two_frame_dataset_calibrates_without_nan():
-    eps = [
-        Episode(episode_index=i, command=np.ones((2, 2)), state=np.ones((2, 2))) for i in range(2)
+def test_all_constant_dataset_is_refused_and_two_frame_episodes_are_skipped():
+    const = [
+        Episode(episode_index=i, command=np.ones((5, 2)), state=np.ones((5, 2))) for i in range(2)
     ]
-    cal = calibrate(eps, ["a", "b"], [False, True], 30.0, CsdwConfig())
-    assert cal.inactive == ["a", "b"]
-    fs = score_episode(eps[0], cal, CsdwConfig())
-    assert np.all(fs.weight == 1.0)
+    with pytest.raises(NoActiveChannelError) as info:
+        calibrate(const, ["a", "b"], [False, True], 30.0, CsdwConfig())
+    assert set(info.value.reasons) == {"a", "b"}
+    two = [Episode(episode_index=i, command=np.ones((2, 2)), state=np.ones((2, 2))) for i in range(2)]
+    with pytest.warns(ShortEpisodeWarning), pytest.raises(DatasetError, match="shorter than 3"):
+        calibrate(two, ["a", "b"], [False, True], 30.0, CsdwConfig())
 
 
-@pytest.mark.parametrize("where", ["calibrate", "score"])
-def test_one_frame_episode_is_a_typed_error(where):
+@pytest.mark.parametrize("t_len", [1, 2])
+def test_short_episodes_are_skipped_in_calibration_with_a_count(t_len):
+    eps = _episodes(0)
+    short = Episode(episode_index=42, command=np.zeros((t_len, 3)), state=np.zeros((t_len, 3)))
+    with pytest.warns(ShortEpisodeWarning, match="skipped 1 episode"):
+        cal = calibrate([*eps, short], NAMES, GRIP, 30.0, CsdwConfig())
+    assert cal.skipped_episodes == [42] and 42 not in cal.episodes
+    assert cal == calibrate(eps, NAMES, GRIP, 30.0, CsdwConfig()).model_copy(
+        update={"skipped_episodes": [42]}
+    )
+
+
+def test_one_frame_episode_is_a_typed_error_in_scoring():
     eps = _episodes(0)
     one = Episode(episode_index=42, command=np.zeros((1, 3)), state=np.zeros((1, 3)))
+    cal = calibrate(eps, NAMES, GRIP, 30.0, CsdwConfig())
     with pytest.raises(DatasetError, match="shorter than two frames") as info:
-        if where == "calibrate":
-            calibrate([*eps, one], NAMES, GRIP, 30.0, CsdwConfig())
-        else:
-            cal = calibrate(eps, NAMES, GRIP, 30.0, CsdwConfig())
-            score_episode(one, cal, CsdwConfig())
+        score_episode(one, cal, CsdwConfig())
     assert info.value.episode == 42 and info.value.field == "action"
 
 
