@@ -33,6 +33,7 @@ from scipy.ndimage import maximum_filter1d, uniform_filter1d
 from csdw_core.calibration_model import ChannelArrays, calibrated_streams, check_episode
 from csdw_core.config import CsdwConfig
 from csdw_core.episodes import Episode
+from csdw_core.errors import DatasetError
 
 if TYPE_CHECKING:
     from csdw_core.calibration_model import Calibration
@@ -314,7 +315,36 @@ def score_episode(ep: Episode, calib: Calibration, cfg: CsdwConfig) -> FrameScor
     arrays = calib.arrays()
     u, s = calibrated_streams(ep.command, ep.state, arrays)
     pooled = _pooled(channel_scores_arrays(u, s, arrays, cfg), arrays, cfg)
-    return frame_scores_from_pooled(pooled["X"], pooled["E"], pooled["r"], calib, cfg)
+    fs = frame_scores_from_pooled(pooled["X"], pooled["E"], pooled["r"], calib, cfg)
+    bad = ~np.isfinite(fs.weight)
+    if bad.any():  # a validated calibration cannot cause this; never write a NaN weight
+        raise DatasetError(
+            f"non-finite weight at frame {int(np.flatnonzero(bad)[0])}: the calibration does "
+            "not fit this episode (recalibrate)",
+            episode=ep.episode_index,
+            field="weight",
+        )
+    return fs
+
+
+def short_episode_reason(num_frames: int, calib: Calibration, cfg: CsdwConfig) -> str | None:
+    """Why an episode of ``num_frames`` frames gets no scored frame, or None when it can.
+
+    With ``episode_end='unscored'`` a frame is scored only when its response
+    interval (``k_j`` frames) fits before the end, so an episode of at most
+    ``min_j k_j`` frames (active channels) scores nothing and every weight is 1;
+    a one-frame episode cannot be scored at all. Dataset-level scoring skips such
+    episodes with a count and a :class:`~csdw_core.episodes.ShortEpisodeWarning`.
+    """
+    if num_frames < 2:
+        return f"{num_frames} frame(s): nothing to score"
+    k = [c.response_frames for c in calib.channels if c.active]
+    if cfg.episode_end == "unscored" and k and num_frames <= min(k):
+        return (
+            f"{num_frames} frames, not longer than the shortest response time ({min(k)} "
+            "frames): no frame can be scored"
+        )
+    return None
 
 
 def hybrid_threshold(scores: Iterable[np.ndarray], percentile: float) -> float:

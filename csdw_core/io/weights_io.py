@@ -12,14 +12,17 @@ metadata, each value a JSON string:
   ``action.hybrid``) + ``hybrid_mask``; metadata ``csdw.threshold``.
 
 Writes are atomic (temp sibling, rename) and refuse an existing file unless
-``overwrite=True``; reads raise :class:`~csdw_core.errors.DatasetError` naming
+``overwrite=True``. :class:`WeightsWriter` streams ``weights.parquet`` row group by
+row group as episodes are scored (memory: one row group); reads raise :class:`~csdw_core.errors.DatasetError` naming
 the file and the missing column.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
-from collections.abc import Mapping
+import sys
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -288,3 +291,292 @@ def read_labels(path: str | Path) -> LabelTable:
         hybrid_mask=mask,
         metadata=meta,
     )
+
+
+# ---------------------------------------------------------------------------------------
+# streaming: weights written row group by row group, Hybrid threshold exact in bounded memory
+
+
+def _numpy_lerp(n: int, q: float) -> tuple[int, int, Callable[[float, float], float]]:
+    """The two order statistics ``np.percentile(x, q)`` interpolates for ``n`` values, and how.
+
+    Reproduces numpy's ``linear`` method (its virtual index, gamma and lerp), so the
+    result is bit-identical to ``np.percentile`` on the whole array.
+    """
+    from numpy.lib import _function_base_impl as nfb
+
+    method = nfb._QuantileMethods["linear"]
+    quantile = np.asanyarray(np.true_divide(q, 100))
+    virtual = np.asanyarray(method["get_virtual_index"](n, quantile))
+    prev = np.floor(virtual)
+    if virtual >= n - 1:
+        i_prev = i_next = n - 1
+    elif virtual < 0:
+        i_prev = i_next = 0
+    else:
+        i_prev, i_next = int(prev), int(prev) + 1
+    gamma = nfb._get_gamma(virtual, np.asanyarray(prev), method)
+
+    def lerp(a: float, b: float) -> float:
+        return float(nfb._lerp(np.float64(a), np.float64(b), gamma))
+
+    return i_prev, i_next, lerp
+
+
+def exact_percentile(
+    chunks: Callable[[], Iterable[np.ndarray]],
+    q: float,
+    *,
+    exact_capacity: int | None = None,
+) -> float:
+    """``np.percentile(np.concatenate(list(chunks())), q)``, bit-identical, in bounded memory.
+
+    Two passes over ``chunks()`` (each call yields the ``(n_i,)`` float64 parts
+    afresh). Pass 1 feeds a :class:`~csdw_core.calibration.QuantileSketch`; when it
+    stayed exact, its values are the answer's input. Otherwise its guaranteed rank
+    error ``E`` brackets the two order statistics needed between two held values
+    ``a <= x_(k) <= x_(k+1) <= b``, and pass 2 counts the values below ``a``, at
+    ``a`` and at ``b`` and keeps those strictly between (at most ``4 E + 2``).
+    """
+    from csdw_core.calibration import EXACT_CAPACITY, QuantileSketch
+
+    sketch = QuantileSketch(np.float64, exact_capacity=exact_capacity or EXACT_CAPACITY)
+    for part in chunks():
+        sketch.add(part)
+    if sketch.n == 0:
+        raise DatasetError("no values to take a percentile of", field="score")
+    values, weights = sketch.weighted()
+    if weights is None:
+        return float(np.percentile(values, q))
+    n, err = sketch.n, sketch.rank_error
+    i_prev, i_next, lerp = _numpy_lerp(n, q)
+    order = np.argsort(values, kind="stable")
+    held, cw = values[order], np.cumsum(weights[order])
+
+    def at_sketch_rank(j: int) -> float:
+        if j < 0:
+            return -np.inf
+        if j >= n:
+            return np.inf
+        return float(held[np.searchsorted(cw, j, side="right")])
+
+    a, b = at_sketch_rank(i_prev - err - 1), at_sketch_rank(i_next + err)
+    below = at_a = at_b = 0
+    inside: list[np.ndarray] = []
+    for part in chunks():
+        x = np.asarray(part, dtype=np.float64)
+        below += int((x < a).sum())
+        at_a += int((x == a).sum())
+        if b != a:
+            at_b += int((x == b).sum())
+        inside.append(x[(x > a) & (x < b)])
+    mid = np.sort(np.concatenate(inside)) if inside else np.zeros(0)
+
+    def order_stat(i: int) -> float:
+        r = i - below
+        if r < 0 or r >= at_a + mid.size + at_b:  # pragma: no cover - guaranteed by the bound
+            raise RuntimeError(f"rank {i} outside the bracket [{a}, {b}]")
+        if r < at_a:
+            return a
+        if r < at_a + mid.size:
+            return float(mid[r - at_a])
+        return b
+
+    return lerp(order_stat(i_prev), order_stat(i_next))
+
+
+class WeightsWriter:
+    """Write ``weights.parquet`` as scoring goes, one row group at a time.
+
+    Rows (without ``hybrid``) go to a staging file beside the output in row groups
+    of ``row_group_rows``; on a clean exit the Hybrid threshold is computed exactly
+    (:func:`exact_percentile` of the training episodes' scores, of all scores when
+    none of them was written) and the rows are copied, row group by row group, into
+    the atomic output with ``hybrid`` added. Memory: one row group, not the table.
+    The result equals :func:`write_weights` of the whole table (rows sorted by
+    ``index``; when the parts arrive out of order the copy sorts them in memory).
+
+    Use::
+
+        with WeightsWriter(path, gamma=..., percentile=..., config_hash=...,
+                           train_episodes=calib.episodes) as out:
+            for ep in episodes:
+                out.write(index, episode_index, frame_index, columns)
+        out.threshold
+
+    Raises:
+        OutputExistsError: ``path`` exists and ``overwrite`` is False (on entry).
+        DatasetError: a column is missing or has the wrong length, a value is not
+            finite, or ``index`` repeats; nothing is left at ``path``.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        gamma: float,
+        percentile: float,
+        config_hash: str,
+        train_episodes: Iterable[int],
+        positive_only: bool = True,
+        overwrite: bool = False,
+        row_group_rows: int = 1 << 17,
+    ) -> None:
+        self.path = Path(path)
+        self.gamma = float(gamma)
+        self.percentile = float(percentile)
+        self.config_hash = str(config_hash)
+        self.train = {int(e) for e in train_episodes}
+        self.positive_only = bool(positive_only)
+        self.overwrite = overwrite
+        self.row_group_rows = max(1, int(row_group_rows))
+        self.threshold: float | None = None
+        """The Hybrid threshold, once the writer has closed cleanly."""
+        self.num_rows = 0
+        self._buffer: list[dict[str, np.ndarray]] = []
+        self._buffered = 0
+        self._groups: list[tuple[int, int]] = []  # (min index, max index) per row group
+        self._stack: contextlib.ExitStack | None = None
+        self._writer: pq.ParquetWriter | None = None
+        self._staging: Path | None = None
+        self._train_rows = 0
+
+    _SCHEMA = pa.schema(
+        [(k, pa.int64()) for k in KEY_COLUMNS] + [(c, pa.float64()) for c in WEIGHT_COLUMNS]
+    )
+
+    def __enter__(self) -> WeightsWriter:
+        self._stack = contextlib.ExitStack()
+        tmp = self._stack.enter_context(atomic_path(self.path, overwrite=self.overwrite))
+        self._final = tmp
+        self._staging = tmp.with_name(tmp.name + ".rows")
+        self._stack.callback(self._staging.unlink, missing_ok=True)
+        self._writer = pq.ParquetWriter(self._staging, self._SCHEMA)
+        return self
+
+    def write(
+        self,
+        index: np.ndarray,
+        episode_index: np.ndarray | int,
+        frame_index: np.ndarray,
+        columns: Mapping[str, np.ndarray] | Any,
+    ) -> None:
+        """Append one episode's (or any part's) ``(T,)`` rows.
+
+        ``columns`` maps each of :data:`~csdw_core.constants.WEIGHT_COLUMNS` to a
+        ``(T,)`` array, or is an object with those attributes (a
+        :class:`~csdw_core.scoring.FrameScores`).
+        """
+        if self._writer is None:
+            raise RuntimeError("WeightsWriter.write outside its with-block")
+        index = np.asarray(index, dtype=np.int64)
+        t = index.shape[0]
+        part = {
+            INDEX: index,
+            EPISODE_INDEX: np.broadcast_to(np.asarray(episode_index, dtype=np.int64), (t,)),
+            FRAME_INDEX: np.asarray(frame_index, dtype=np.int64),
+        }
+        for col in WEIGHT_COLUMNS:
+            value = columns[col] if isinstance(columns, Mapping) else getattr(columns, col, None)
+            if value is None:
+                raise DatasetError(f"column {col!r} is missing", file=self.path, field=col)
+            part[col] = np.asarray(value, dtype=np.float64)
+        for name, arr in part.items():
+            if arr.shape != (t,):
+                raise DatasetError(
+                    f"column {name!r} has shape {arr.shape}, expected ({t},)",
+                    file=self.path,
+                    field=name,
+                )
+        for col in WEIGHT_COLUMNS:
+            if not np.isfinite(part[col]).all():
+                raise DatasetError(
+                    f"non-finite {col} value (never written)",
+                    file=self.path,
+                    episode=int(part[EPISODE_INDEX][0]) if t else None,
+                    field=col,
+                )
+        self._buffer.append(part)
+        self._buffered += t
+        if self._buffered >= self.row_group_rows:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._buffered:
+            return
+        cols = {k: np.concatenate([p[k] for p in self._buffer]) for k in self._SCHEMA.names}
+        order = np.argsort(cols[INDEX], kind="stable")
+        cols = {k: v[order] for k, v in cols.items()}
+        self._groups.append((int(cols[INDEX][0]), int(cols[INDEX][-1])))
+        self._train_rows += int(np.isin(cols[EPISODE_INDEX], list(self.train)).sum())
+        self._writer.write_table(pa.table(cols, schema=self._SCHEMA))
+        self.num_rows += self._buffered
+        self._buffer, self._buffered = [], 0
+
+    def _scores(self, train_only: bool) -> Iterator[np.ndarray]:
+        pf = pq.ParquetFile(self._staging)
+        for g in range(pf.num_row_groups):
+            t = pf.read_row_group(g, columns=["score", EPISODE_INDEX])
+            score = t.column("score").to_numpy()
+            if train_only:
+                score = score[np.isin(t.column(EPISODE_INDEX).to_numpy(), list(self.train))]
+            yield score
+
+    def _finish(self) -> None:
+        from csdw_core.scoring import hybrid_mask
+
+        self._flush()
+        self._writer.close()
+        self._writer = None
+        if self.num_rows == 0:
+            raise DatasetError("no rows were scored", file=self.path, field=INDEX)
+        train_only = self._train_rows > 0
+        self.threshold = exact_percentile(lambda: self._scores(train_only), self.percentile)
+        meta = _meta_bytes(
+            {
+                "threshold": float(self.threshold),
+                "gamma": self.gamma,
+                "percentile": self.percentile,
+                "config_hash": self.config_hash,
+            }
+        )
+        schema = self._SCHEMA.append(pa.field("hybrid", pa.bool_())).with_metadata(meta)
+        pf = pq.ParquetFile(self._staging)
+        in_order = all(a[1] < b[0] for a, b in zip(self._groups, self._groups[1:], strict=False))
+        groups = (
+            (pf.read_row_group(g) for g in range(pf.num_row_groups))
+            if in_order
+            else iter([pf.read().sort_by(INDEX)])
+        )
+        with pq.ParquetWriter(self._final, schema) as out:
+            last = None
+            for table in groups:
+                idx = table.column(INDEX).to_numpy()
+                dup = np.flatnonzero(np.diff(idx) == 0)
+                if dup.size or (last is not None and idx.size and idx[0] == last):
+                    first = int(idx[dup[0]]) if dup.size else int(last)
+                    raise DatasetError(
+                        f"frame index {first} appears twice", file=self.path, field=INDEX
+                    )
+                if idx.size:
+                    last = idx[-1]
+                score = table.column("score").to_numpy()
+                hybrid = hybrid_mask(score, self.threshold, positive_only=self.positive_only)
+                out.write_table(
+                    table.append_column("hybrid", pa.array(hybrid)).replace_schema_metadata(meta)
+                )
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        assert self._stack is not None
+        try:
+            if exc_type is None:
+                self._finish()
+        except BaseException:
+            if self._writer is not None:
+                self._writer.close()
+            self._stack.__exit__(*sys.exc_info())
+            raise
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+        return bool(self._stack.__exit__(exc_type, exc, tb))

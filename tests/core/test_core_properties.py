@@ -143,7 +143,9 @@ def test_all_constant_dataset_is_refused_and_two_frame_episodes_are_skipped():
     with pytest.raises(NoActiveChannelError) as info:
         calibrate(const, ["a", "b"], [False, True], 30.0, CsdwConfig())
     assert set(info.value.reasons) == {"a", "b"}
-    two = [Episode(episode_index=i, command=np.ones((2, 2)), state=np.ones((2, 2))) for i in range(2)]
+    two = [
+        Episode(episode_index=i, command=np.ones((2, 2)), state=np.ones((2, 2))) for i in range(2)
+    ]
     with pytest.warns(ShortEpisodeWarning), pytest.raises(DatasetError, match="shorter than 3"):
         calibrate(two, ["a", "b"], [False, True], 30.0, CsdwConfig())
 
