@@ -107,13 +107,31 @@ def channel_scores_arrays(
     each offset ``o`` the entries whose window still fits before the episode end
     are a prefix of that order. Unscored entries stay 0 in every returned array.
     """
+    e, scored, out = _channel_values(u, s, arrays, cfg, _CHANNEL_FIELDS)
+    return ChannelScores(e=e, scored=scored, **out)
+
+
+def _clip01_(x: np.ndarray) -> np.ndarray:
+    """In-place ``clip(x, 0, 1)`` without ``np.clip``'s Python wrappers (same values)."""
+    np.maximum(x, 0.0, out=x)
+    return np.minimum(x, 1.0, out=x)
+
+
+def _channel_values(
+    u: np.ndarray,
+    s: np.ndarray,
+    arrays: ChannelArrays,
+    cfg: CsdwConfig,
+    fields: tuple[str, ...],
+) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """``(e, scored, {field: (T, J)})`` for the channel ``fields`` asked (scoring needs X, E, r)."""
     t_len, num_ch = u.shape
     e = u - s
     abs_e = np.abs(e)
     avail = (t_len - 1 - np.arange(t_len))[:, None]  # (T, 1) offsets left before the end
     scored = arrays.active & (abs_e > arrays.nu)
     scored &= avail >= (arrays.k if cfg.episode_end == "unscored" else 1)
-    out = {name: np.zeros((t_len, num_ch)) for name in _CHANNEL_FIELDS}
+    out = {name: np.zeros((t_len, num_ch)) for name in fields}
     u_flat, s_flat, e_flat = u.ravel(), s.ravel(), e.ravel()
     cut = cfg.episode_end == "cut"
     for kk in np.unique(arrays.k[arrays.active]):
@@ -164,9 +182,9 @@ def channel_scores_arrays(
             in_l = o >= kk
             if in_l:
                 np.subtract(cc, rh, out=tp)  # e_{t+o} / e_t
-                sum_h[:p] += np.clip(tp, 0.0, 1.0, out=tp)
-            np.clip(rh, 0.0, 1.0, out=rh)  # rho(o)
-            np.clip(cc, 0.0, 1.0, out=cc)  # c(o)
+                sum_h[:p] += _clip01_(tp)
+            _clip01_(rh)  # rho(o)
+            _clip01_(cc)  # c(o)
             if o <= kk:
                 sum_cR[:p] += cc
                 if o == kk:
@@ -204,9 +222,9 @@ def channel_scores_arrays(
         r = np.where(has_l, X * np.sqrt(max_rho * (sum_rho / safe_l)), 0.0)
         vals = {"X": X, "E": E, "r": r, "g": g, "c_R": c_R, "U": U, "D": D}
         vals.update(rho_k=rho_k, p_st=p_st, h=h)
-        for name, v in vals.items():
-            out[name].ravel()[f] = v
-    return ChannelScores(e=e, scored=scored, **out)
+        for name in fields:
+            out[name].ravel()[f] = vals[name]
+    return e, scored, out
 
 
 _CHANNEL_FIELDS = ("X", "E", "r", "g", "c_R", "U", "D", "rho_k", "p_st", "h")
@@ -252,11 +270,12 @@ def effort_change(E_t: np.ndarray, k_bar: int) -> np.ndarray:
     return out
 
 
-def _pooled(cs: ChannelScores, arrays: ChannelArrays, cfg: CsdwConfig) -> dict[str, np.ndarray]:
-    X_t = pool(cs.X, arrays.active, cfg.pool)
-    E_t = pool(cs.E, arrays.active, cfg.pool)
-    r_t = pool(cs.r, arrays.active, cfg.pool)
-    return {"X": X_t, "E": E_t, "r": r_t}
+def _pooled(
+    u: np.ndarray, s: np.ndarray, arrays: ChannelArrays, cfg: CsdwConfig
+) -> dict[str, np.ndarray]:
+    """Pooled ``(T,)`` ``X, E, r`` from calibrated ``u, s`` (only those channel fields are kept)."""
+    _, _, out = _channel_values(u, s, arrays, cfg, ("X", "E", "r"))
+    return {key: pool(out[key], arrays.active, cfg.pool) for key in ("X", "E", "r")}
 
 
 def raw_profiles(ep: Episode, calib: Calibration, cfg: CsdwConfig) -> dict[str, np.ndarray]:
@@ -267,7 +286,7 @@ def raw_profiles(ep: Episode, calib: Calibration, cfg: CsdwConfig) -> dict[str, 
     arrays = calib.arrays()
     check_episode(ep, len(calib.channels))
     u, s = calibrated_streams(ep.command, ep.state, arrays)
-    pooled = _pooled(channel_scores_arrays(u, s, arrays, cfg), arrays, cfg)
+    pooled = _pooled(u, s, arrays, cfg)
     pooled["dE"] = effort_change(pooled["E"], calib.k_bar)
     return pooled
 
@@ -314,7 +333,7 @@ def score_episode(ep: Episode, calib: Calibration, cfg: CsdwConfig) -> FrameScor
     check_episode(ep, len(calib.channels))
     arrays = calib.arrays()
     u, s = calibrated_streams(ep.command, ep.state, arrays)
-    pooled = _pooled(channel_scores_arrays(u, s, arrays, cfg), arrays, cfg)
+    pooled = _pooled(u, s, arrays, cfg)
     fs = frame_scores_from_pooled(pooled["X"], pooled["E"], pooled["r"], calib, cfg)
     bad = ~np.isfinite(fs.weight)
     if bad.any():  # a validated calibration cannot cause this; never write a NaN weight
