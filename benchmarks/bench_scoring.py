@@ -10,7 +10,11 @@ episode while it is scored, so memory stays bounded. Reported:
   wall time; the wall-time rate is reported too), generation excluded;
 * the same for the oracle (``tests/core/oracle.py``) on a subset, and the ratio;
 * the largest difference between the two on that subset (must be < 1e-9);
-* calibration time on the first episodes, and the process's peak RSS.
+* calibration time on the first episodes, and the process's peak RSS;
+* the previous implementation (``csdw_core/scoring.py`` at commit
+  :data:`PREVIOUS_COMMIT`, loaded with ``git show``) against the current one on
+  the same episodes, interleaved, in this run: the rate ratio and their largest
+  difference (bit-identical expected). Skipped when git history is unavailable.
 """
 
 from __future__ import annotations
@@ -39,6 +43,67 @@ GRIPPERS = [n.endswith("gripper") for n in NAMES]
 TARGET_RATE = 5e6
 TARGET_RATIO = 100.0
 TARGET_RSS = 2 * 1024**3
+PREVIOUS_COMMIT = "11d6b05"
+"""The scoring before issue 16 (``git show PREVIOUS_COMMIT:csdw_core/scoring.py``)."""
+
+
+def _previous_scoring():
+    """The previous ``csdw_core.scoring`` as a module, or None without git history."""
+    import importlib.util
+    import subprocess
+    import tempfile
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        src = subprocess.run(
+            ["git", "show", f"{PREVIOUS_COMMIT}:csdw_core/scoring.py"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    path = Path(tempfile.mkdtemp(prefix="csdw_prev_")) / "scoring_previous.py"
+    path.write_text(src)
+    spec = importlib.util.spec_from_file_location("scoring_previous", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def compare_previous(calib, cfg, num_eps: int, num_frames: int, repeats: int = 3) -> dict:
+    """Current vs previous scoring, interleaved on the same episodes (process CPU time)."""
+    prev = _previous_scoring()
+    if prev is None:
+        return {"skipped": "no git history"}
+    eps = [bimanual_episode(10_000 + i, num_frames) for i in range(num_eps)]
+    cpu = {"current": 0.0, "previous": 0.0}
+    diff = 0.0
+    for _ in range(repeats):
+        for name, fn in (("previous", prev.score_episode), ("current", score_episode)):
+            c0 = time.process_time()
+            for ep in eps:
+                fn(ep, calib, cfg)
+            cpu[name] += time.process_time() - c0
+    for ep in eps[:10]:
+        a, b = prev.score_episode(ep, calib, cfg), score_episode(ep, calib, cfg)
+        diff = max(
+            diff,
+            *(
+                float(np.max(np.abs(getattr(a, k) - getattr(b, k))))
+                for k in ("X", "E", "r", "score", "weight")
+            ),
+        )
+    cf = repeats * num_eps * num_frames * len(NAMES)
+    return {
+        "episodes": num_eps,
+        "repeats": repeats,
+        "current_channel_frames_per_s_cpu": round(cf / cpu["current"]),
+        "previous_channel_frames_per_s_cpu": round(cf / cpu["previous"]),
+        "current_over_previous": round(cpu["previous"] / cpu["current"], 3),
+        "max_abs_diff": diff,
+    }
 
 
 def bimanual_episode(index: int, num_frames: int) -> Episode:
@@ -110,6 +175,7 @@ def main(quick: bool = False) -> dict:
         float(np.max(np.abs(np.asarray(want[k]) - getattr(got, k))))
         for k in ("X", "E", "r", "C_r", "C_l", "C_e", "score", "weight")
     )
+    vs_previous = compare_previous(calib, cfg, 10 if quick else 60, num_frames)
     rate = channel_frames / score_cpu
     oracle_rate = oracle_frames * len(NAMES) / oracle_cpu
     peak = _peak_rss()
@@ -128,6 +194,7 @@ def main(quick: bool = False) -> dict:
         "calibration_episodes": num_cal,
         "calibration_cpu_s": round(cal_cpu, 3),
         "fraction_weight_above_1.2": round(weights_above / frames, 4),
+        "vs_previous_implementation": vs_previous,
         "peak_rss_mb": round(peak / 1024**2, 1),
         "total_wall_s": round(time.perf_counter() - t0, 1),
         "targets": {

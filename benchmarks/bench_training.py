@@ -7,6 +7,9 @@
 * rollout trials per minute in ``cable_insertion`` with an untrained policy
   (the cost of the env plus inference, not of success), 1 worker vs 2 workers
   (spawn pool, start-up included);
+* under a concurrent CPU load (a busy loop in another process, issue 16): the
+  thread policy's default (:func:`csdw_core.threads.resolve_threads`) against
+  the previous default (torch's own thread count) and against 1 thread;
 * GPU training throughput (bf16 autocast) only when CUDA is available.
 """
 
@@ -24,6 +27,10 @@ from csdw_core.policy.configuration import PolicyConfig, TrainConfig
 from csdw_core.policy.data import TrainingSet
 from csdw_core.policy.modeling import FlowMatchingPolicy
 from csdw_core.policy.trainer import make_optimizer, training_step
+from csdw_core.threads import resolve_threads
+
+TORCH_DEFAULT_THREADS = torch.get_num_threads()
+"""torch's own intra-op thread count in this process: the previous default."""
 
 
 def _training_set(
@@ -69,6 +76,40 @@ def _samples_per_s(setting: str, steps: int, threads: int, device: str = "cpu") 
         return steps * cfg.batch_size / (time.perf_counter() - t0)
     finally:
         torch.set_num_threads(old)
+
+
+def under_load(steps: int, repeats: int = 3) -> dict:
+    """CSDW-step samples/s while a busy loop occupies a core (best of ``repeats``, interleaved)."""
+    import subprocess
+    import sys
+
+    policy_threads = resolve_threads()
+    variants = {
+        "policy_default": policy_threads,
+        "previous_default": TORCH_DEFAULT_THREADS,
+        "one_thread": 1,
+    }
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.5)
+        best: dict[str, float] = {}
+        for _ in range(repeats):
+            for name, threads in variants.items():
+                rate = _samples_per_s("csdw", steps, threads=threads)
+                best[name] = max(best.get(name, 0.0), rate)
+    finally:
+        busy.kill()
+        busy.wait()
+    return {
+        "threads": variants,
+        "samples_per_s": {k: round(v, 1) for k, v in best.items()},
+        "policy_over_previous": round(best["policy_default"] / best["previous_default"], 3),
+        "policy_over_one_thread": round(best["policy_default"] / best["one_thread"], 3),
+        "steps": steps,
+        "repeats": f"best of {repeats}, interleaved",
+        "load": "one `while True: pass` process",
+        "target_policy_over_one_thread_ge_0.5": best["policy_default"] / best["one_thread"] >= 0.5,
+    }
 
 
 def _policy_run(tmp: Path) -> Path:
@@ -122,6 +163,7 @@ def main(quick: bool = False) -> dict:
         "batch": TrainConfig().batch_size,
         "policy": "H=20, 3x256 MLP, 14-D state + 14-D env state, 14-D actions",
     }
+    out["train_under_load"] = under_load(steps * 2)
     trials = 2 if quick else 8
     max_steps = 150 if quick else 900
     with tempfile.TemporaryDirectory() as tmp:

@@ -1,0 +1,106 @@
+"""Start-up cost of the CLI with and without compiled bytecode (issue 16).
+
+A 4-episode LeRobot v3.0 dataset (300 frames x 14 channels, lerobot's writer)
+is calibrated by the console script, and the same run times ``python -c pass``
+(the floor) and ``csdw --help``. Each command runs with the venv's bytecode
+cache (what ``make setup`` now compiles: ``uv sync --compile-bytecode``) and
+without one (``PYTHONPYCACHEPREFIX`` pointed at an empty directory with
+``PYTHONDONTWRITEBYTECODE=1``, so every module is compiled from source, as in a
+venv installed without bytecode). Median of 3 wall times each; the top
+cumulative import costs of ``csdw calibrate`` come from ``python -X importtime``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+
+def _wall(cmd: list[str], env: dict[str, str]) -> float:
+    t0 = time.perf_counter()
+    subprocess.run(cmd, env=env, check=True, capture_output=True)
+    return time.perf_counter() - t0
+
+
+def _import_top(cmd: list[str], env: dict[str, str], top: int = 6) -> list[list]:
+    run = subprocess.run(
+        [sys.executable, "-X", "importtime", *cmd], env=env, capture_output=True, text=True
+    )
+    rows = []
+    for line in run.stderr.splitlines():
+        m = re.match(r"import time:\s+(\d+) \|\s+(\d+) \|(\s*)(\S+)", line)
+        if m and len(m.group(3)) <= 2:  # top-level imports only
+            rows.append((int(m.group(2)) / 1e6, m.group(4)))
+    return [[name, round(s, 2)] for s, name in sorted(rows, reverse=True)[:top]]
+
+
+def main(quick: bool = False) -> dict:
+    sys.path.insert(0, str(ROOT / "tests"))
+    from lerobot_builders import make_lerobot_dataset, tracking_episode
+
+    repeats = 1 if quick else 3
+    tmp = Path(tempfile.mkdtemp(prefix="csdw_bench_startup_"))
+    try:
+        eps = [tracking_episode(300, 14, seed=i) for i in range(4)]
+        root = make_lerobot_dataset(tmp / "ds", eps, fps=30)
+        csdw = str(BIN / "csdw")
+        base = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+        base.update(HF_HUB_OFFLINE="1", MPLBACKEND="Agg")
+        empty = tmp / "no_pycache"
+        uncached = {**base, "PYTHONPYCACHEPREFIX": str(empty), "PYTHONDONTWRITEBYTECODE": "1"}
+        cal = tmp / "cal.json"
+        commands = {
+            "python -c pass": [sys.executable, "-c", "pass"],
+            "csdw --help": [csdw, "--help"],
+            "csdw calibrate (4 episodes, v3.0)": [
+                csdw,
+                "calibrate",
+                str(root),
+                "--out",
+                str(cal),
+                "--overwrite",
+            ],
+        }
+        out: dict = {"repeats": f"median of {repeats}", "commands": {}}
+        for name, cmd in commands.items():
+            row = {}
+            for label, env in (("bytecode_cached", base), ("no_bytecode", uncached)):
+                empty.mkdir(exist_ok=True)
+                row[label + "_s"] = round(
+                    statistics.median(_wall(cmd, env) for _ in range(repeats)), 2
+                )
+            row["uncached_over_cached"] = round(row["no_bytecode_s"] / row["bytecode_cached_s"], 2)
+            out["commands"][name] = row
+        floor = out["commands"]["python -c pass"]["bytecode_cached_s"]
+        calib = out["commands"]["csdw calibrate (4 episodes, v3.0)"]["bytecode_cached_s"]
+        out["calibrate_over_python_pass"] = round(calib / floor, 1)
+        out["calibrate_import_top_s"] = _import_top(
+            [
+                "-c",
+                "import sys; from csdw_core.cli import main; main(sys.argv[1:])",
+                "calibrate",
+                str(root),
+                "--out",
+                str(cal),
+                "--overwrite",
+            ],
+            base,
+        )
+        return out
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    print(json.dumps(main(quick="--quick" in sys.argv), indent=2))
