@@ -18,7 +18,9 @@ the previous one that held every value (``tests/core/calibration_reference.py``)
 on the same episodes: largest weight difference on 20 episodes.
 
 Run: ``python -m benchmarks calibrate_score [--quick]``; sizes by
-``CSDW_BENCH_SIZES=10,100,1000,5000`` (default 10,100,1000; quick: 10,100).
+``CSDW_BENCH_SIZES=10,100,1000,5000`` (default 10,100,1000; quick: 10,100). Above
+``CSDW_BENCH_CLI_SCORE_MAX`` episodes (default 1,000) today's ``csdw score``,
+which holds the whole weights table, is not run (only ``stream-score``).
 """
 
 from __future__ import annotations
@@ -189,6 +191,7 @@ def _compare_reference(root: Path, calib_path: Path, num_eps: int) -> dict:
 def main(quick: bool = False) -> dict:
     default = "10,100" if quick else "10,100,1000"
     sizes = [int(x) for x in os.environ.get("CSDW_BENCH_SIZES", default).split(",")]
+    cli_score_max = int(os.environ.get("CSDW_BENCH_CLI_SCORE_MAX", "1000"))
     csdw = str(BIN / "csdw")
     tmp = Path(tempfile.mkdtemp(prefix="csdw_bench_cs_"))
     results: dict = {"frames_per_episode": FRAMES, "channels": 14, "layout": "v2.1", "sizes": {}}
@@ -200,9 +203,10 @@ def main(quick: bool = False) -> dict:
             cal, w, w2 = tmp / f"cal{n}.json", tmp / f"w{n}.parquet", tmp / f"ws{n}.parquet"
             row = {"build_s": round(build_s, 1)}
             row["calibrate"] = _measure([csdw, "calibrate", str(root), "--out", str(cal)])
-            row["score"] = _measure(
-                [csdw, "score", str(root), "--calibration", str(cal), "--out", str(w)]
-            )
+            if n <= cli_score_max:
+                row["score"] = _measure(
+                    [csdw, "score", str(root), "--calibration", str(cal), "--out", str(w)]
+                )
             row["stream_score"] = _measure(
                 [
                     sys.executable,
@@ -216,15 +220,17 @@ def main(quick: bool = False) -> dict:
             )
             frames = n * FRAMES
             for key in ("calibrate", "score", "stream_score"):
-                row[key]["us_per_frame"] = round(row[key]["wall_s"] / frames * 1e6, 2)
-            import pandas as pd
+                if key in row:
+                    row[key]["us_per_frame"] = round(row[key]["wall_s"] / frames * 1e6, 2)
+            if w.exists():
+                import pandas as pd
 
-            a, b = pd.read_parquet(w), pd.read_parquet(w2)
-            row["stream_score_equals_score"] = bool(a.equals(b))
+                a, b = pd.read_parquet(w), pd.read_parquet(w2)
+                row["stream_score_equals_score"] = bool(a.equals(b))
+                w.unlink()
             results["sizes"][n] = row
             print(json.dumps({n: row}), flush=True)
             shutil.rmtree(root)
-            w.unlink()
             w2.unlink()
         ref_n = max((n for n in sizes if n <= 1000), default=None)
         if ref_n:

@@ -131,27 +131,68 @@ SKETCH_CAPACITY = 1 << 15
 """Values a compacted level of a :class:`QuantileSketch` holds before it is compacted again."""
 
 
+class _Tail:
+    """The ``size`` largest (``top``) or smallest values seen so far, exactly.
+
+    Holds up to ``2 * size`` values between trims; :meth:`offer` returns the values
+    that do not belong (or no longer belong) to the tail, for the sketch's middle.
+    """
+
+    def __init__(self, size: int, top: bool) -> None:
+        self.size = size
+        self.top = top
+        self.parts: list[np.ndarray] = []
+        self.held = 0
+        self.bound: float | None = None  # the tail's innermost value once it is full
+
+    def offer(self, v: np.ndarray) -> np.ndarray:
+        if self.bound is not None:
+            sel = v > self.bound if self.top else v < self.bound
+            rest, v = v[~sel], v[sel]
+        else:
+            rest = v[:0]
+        if v.size:
+            self.parts.append(v)
+            self.held += int(v.size)
+            if self.held > 2 * self.size:
+                rest = np.concatenate([rest, self._trim()])
+        return rest
+
+    def _trim(self) -> np.ndarray:
+        buf = np.concatenate(self.parts)
+        k = buf.size - self.size if self.top else self.size
+        part = np.partition(buf, k)
+        keep, out = (part[k:], part[:k]) if self.top else (part[:k], part[k:])
+        self.parts, self.held = [keep], int(keep.size)
+        self.bound = float(keep.min() if self.top else keep.max())
+        return out
+
+
 class QuantileSketch:
     """Mergeable summary of a 1-D stream for percentiles, in memory bounded by the capacities.
 
-    Up to ``exact_capacity`` values are kept exactly: percentiles are then
-    ``np.percentile`` of the values themselves (bit-identical to holding the whole
-    stream). Beyond that, a deterministic compactor (Manku, Rajagopalan and Lindsay
-    1998): level ``h`` holds values of weight ``2**h``; a level over its capacity is
-    sorted and every other value (alternating offsets) moves up one level with twice
-    the weight, an odd value staying behind. One compaction of weight ``w`` moves the
-    rank of any value by at most ``w``, so :attr:`rank_error`, the sum over all
-    compactions, bounds the rank error of every query: for every ``y``,
+    While at most ``exact_capacity`` values are in its middle, every value is kept:
+    percentiles are then ``np.percentile`` of the values themselves (bit-identical
+    to holding the whole stream). The ``tail`` largest and the ``tail`` smallest
+    values are always kept exactly, so percentiles that fall among them (the 1st
+    and 99th of up to ``100 * tail`` values) stay exact. The middle beyond that is
+    a deterministic compactor (Manku, Rajagopalan and Lindsay 1998): level ``h``
+    holds values of weight ``2**h``; a level over its capacity is sorted and every
+    other value (alternating offsets) moves up one level with twice the weight, an
+    odd value staying behind. One compaction of weight ``w`` moves the rank of any
+    value by at most ``w``, so :attr:`rank_error`, the sum over all compactions,
+    bounds the rank error of every query: for every ``y``,
     ``|#{sketch <= y} - #{stream <= y}| <= rank_error``. In the worst case
     ``rank_error / n <= 1 / exact_capacity + log2(n / capacity) / capacity``
     (about 2.6e-4 at 10^7 values with the defaults); memory is at most
-    ``exact_capacity + capacity * (1 + log2(n / capacity))`` values.
+    ``exact_capacity + 4 * tail + capacity * (1 + log2(n / capacity))`` values.
 
     Args:
         dtype: the dtype values are stored in (``float32`` halves the memory where
             the statistics were float32 before).
-        exact_capacity: values of weight 1 held before the first compaction.
+        exact_capacity: values of weight 1 held in the middle before the first compaction.
         capacity: values per compacted level.
+        tail: largest and smallest values kept exactly (default ``capacity``).
     """
 
     def __init__(
@@ -160,6 +201,7 @@ class QuantileSketch:
         *,
         exact_capacity: int = EXACT_CAPACITY,
         capacity: int = SKETCH_CAPACITY,
+        tail: int | None = None,
     ) -> None:
         if exact_capacity < 2 or capacity < 2:
             raise ConfigError(
@@ -169,6 +211,8 @@ class QuantileSketch:
         self.dtype = np.dtype(dtype)
         self.exact_capacity = int(exact_capacity)
         self.capacity = int(capacity)
+        size = self.capacity if tail is None else max(1, int(tail))
+        self._tails = (_Tail(size, top=True), _Tail(size, top=False))
         self._levels: list[list[np.ndarray]] = [[]]
         self._sizes: list[int] = [0]
         self._offsets: list[int] = [0]
@@ -192,7 +236,7 @@ class QuantileSketch:
     @property
     def stored(self) -> int:
         """Values held now."""
-        return sum(self._sizes)
+        return sum(self._sizes) + sum(t.held for t in self._tails)
 
     def add(self, values: np.ndarray) -> None:
         """Add the values of ``values`` (any shape; copied, in :attr:`dtype`)."""
@@ -201,6 +245,10 @@ class QuantileSketch:
             return
         self.n += int(v.size)
         self.max = max(self.max, float(v.max()))
+        for tail in self._tails:  # every value ends in exactly one of top, bottom, middle
+            v = tail.offer(v)
+        if v.size == 0:
+            return
         self._levels[0].append(v)
         self._sizes[0] += int(v.size)
         h = 0
@@ -229,17 +277,12 @@ class QuantileSketch:
 
     def weighted(self) -> tuple[np.ndarray, np.ndarray | None]:
         """``(values, weights)`` of what is held; ``weights`` is None while exact (all 1)."""
-        vals = [v for level in self._levels for v in level]
-        values = np.concatenate(vals) if vals else np.zeros(0, dtype=self.dtype)
+        groups = [(0, v) for t in self._tails for v in t.parts]
+        groups += [(h, v) for h, lv in enumerate(self._levels) for v in lv]
+        values = np.concatenate([v for _, v in groups]) if groups else np.zeros(0, dtype=self.dtype)
         if self.exact:
             return values, None
-        weights = np.concatenate(
-            [
-                np.full(v.size, 1 << h, dtype=np.int64)
-                for h, lv in enumerate(self._levels)
-                for v in lv
-            ]
-        )
+        weights = np.concatenate([np.full(v.size, 1 << h, dtype=np.int64) for h, v in groups])
         return values, weights
 
 

@@ -120,24 +120,26 @@ def test_compacting_sketches_keep_every_percentile_within_the_recorded_bound(lar
         assert _rank_within(values, got.cue_scales[key], cfg.cue_percentile, err), key
 
 
-def test_moderate_sketches_give_the_same_calibration_within_tolerance(large):
-    """Sketches exact for 8,192 values, 4,096 per level (bound ~1e-3, 16x coarser than the defaults)."""
+def test_moderate_sketches_keep_tail_percentiles_exact(large):
+    """Sketches exact for 8,192 values, 4,096 per level and in each tail (16x below the defaults).
+
+    The ranges (1st/99th percentiles) and cue scales (99th) fall among the exactly
+    kept tail values, so they equal holding everything although the middle
+    compacted; the medians (noise terms) are within the rank bound, checked here
+    as 5 % of the value.
+    """
     cfg = CsdwConfig()
     got = calibrate(large, NAMES, GRIP, syn.FPS, cfg, exact_capacity=8192, sketch_capacity=4096)
     want = ref.calibrate(large, NAMES, GRIP, syn.FPS, cfg)
     assert 0 < got.quantile_rank_error < 2e-3
     for g, w in zip(got.channels, want.channels, strict=True):
         assert g.response_frames == w.response_frames and g.polarity == w.polarity
-        span = w.hi_command - w.lo_command
-        for field in ("lo_command", "hi_command", "lo_state", "hi_state"):
-            assert abs(getattr(g, field) - getattr(w, field)) <= 0.01 * span, (g.name, field)
-        for field in ("noise_floor", "response_rate", "gap_scale"):
+        for field in ("lo_command", "hi_command", "lo_state", "hi_state", "gap_scale"):
+            assert getattr(g, field) == getattr(w, field), (g.name, field)
+        for field in ("noise_floor", "response_rate"):
             a, b = getattr(g, field), getattr(w, field)
             assert abs(a - b) <= 0.05 * abs(b) + 1e-9, (g.name, field, a, b)
-    # the effort-change scale is the 99th percentile of a steep tail that also moves with
-    # the gap scales above: the most sensitive field (measured 11 % here, 2.7 % gap scale)
-    for key, rel in (("r", 0.05), ("E", 0.05), ("dE", 0.15)):
-        assert got.cue_scales[key] == pytest.approx(want.cue_scales[key], rel=rel), key
+    assert got.cue_scales == want.cue_scales
     diffs = [
         np.abs(score_episode(ep, got, cfg).weight - score_episode(ep, want, cfg).weight).max()
         for ep in large[:6]
@@ -161,7 +163,7 @@ def test_sketch_rank_error_never_exceeds_its_bound(dist):
     assert sk.n == n and sk.rank_error > 0
     bound = 1 / 1024 + math.log2(n / 512) / 512 + 1 / n
     assert sk.relative_rank_error <= bound
-    assert sk.stored <= 1024 + 512 * (2 + math.log2(n / 512))
+    assert sk.stored <= 1024 + 4 * 512 + 512 * (2 + math.log2(n / 512))
     vals, w = sk.weighted()
     qs = [0.5, 1, 5, 25, 50, 60, 75, 90, 95, 99, 99.5]
     got = weighted_percentile(vals, w, qs)
