@@ -11,7 +11,8 @@ hours lerobot's frame-by-frame writer would), at each size:
 * ``stream-score``: the same scoring through
   :class:`csdw_core.io.weights_io.WeightsWriter` (row groups as it goes), the
   change ``csdw score`` needs to stop holding the whole weights table;
-* time per frame of each, so linearity can be read across sizes.
+* wall and CPU time (user + system of that child) per frame of each, so linearity
+  can be read across sizes (CPU time is the figure to compare on a loaded machine).
 
 At the largest size up to 1,000 episodes, the calibration is also compared with
 the previous one that held every value (``tests/core/calibration_reference.py``)
@@ -47,7 +48,8 @@ _RUSAGE = (
     "import resource, subprocess, sys, time; t = time.perf_counter(); "
     "rc = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL).returncode; "
     "w = time.perf_counter() - t; "
-    "print(rc, w, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)"
+    "u = resource.getrusage(resource.RUSAGE_CHILDREN); "
+    "print(rc, w, u.ru_maxrss, u.ru_utime + u.ru_stime)"
 )
 
 
@@ -118,10 +120,14 @@ def _measure(cmd: list[str]) -> dict:
     out = subprocess.run(
         [sys.executable, "-c", _RUSAGE, *cmd], capture_output=True, text=True, check=True
     )
-    rc, wall, rss_kb = out.stdout.split()
+    rc, wall, rss_kb, cpu = out.stdout.split()
     if rc != "0":
         raise RuntimeError(f"{cmd} exited {rc}")
-    return {"wall_s": round(float(wall), 2), "peak_rss_mb": round(int(rss_kb) / 1024, 1)}
+    return {
+        "wall_s": round(float(wall), 2),
+        "cpu_s": round(float(cpu), 2),
+        "peak_rss_mb": round(int(rss_kb) / 1024, 1),
+    }
 
 
 def stream_score(root: str, calibration: str, out: str) -> None:
@@ -221,7 +227,8 @@ def main(quick: bool = False) -> dict:
             frames = n * FRAMES
             for key in ("calibrate", "score", "stream_score"):
                 if key in row:
-                    row[key]["us_per_frame"] = round(row[key]["wall_s"] / frames * 1e6, 2)
+                    row[key]["wall_us_per_frame"] = round(row[key]["wall_s"] / frames * 1e6, 2)
+                    row[key]["cpu_us_per_frame"] = round(row[key]["cpu_s"] / frames * 1e6, 2)
             if w.exists():
                 import pandas as pd
 
@@ -238,14 +245,14 @@ def main(quick: bool = False) -> dict:
             results["vs_holding_all"] = _compare_reference(root, tmp / f"cal{ref_n}.json", ref_n)
         largest = results["sizes"][max(sizes)]
         per_frame = [
-            r["calibrate"]["us_per_frame"] for n, r in results["sizes"].items() if n >= 100
+            r["calibrate"]["cpu_us_per_frame"] for n, r in results["sizes"].items() if n >= 100
         ]
         results["targets"] = {
             "calibrate_rss_lt_500MB_at_largest": largest["calibrate"]["peak_rss_mb"]
             < TARGET_RSS_MB,
             "stream_score_rss_lt_500MB_at_largest": largest["stream_score"]["peak_rss_mb"]
             < TARGET_RSS_MB,
-            "calibrate_time_per_frame_within_1.5x_from_100": (
+            "calibrate_cpu_per_frame_within_1.5x_from_100": (
                 max(per_frame) / min(per_frame) <= 1.5 if per_frame else None
             ),
         }
