@@ -75,7 +75,8 @@ def build_targets(
         is_gripper: ``(J,)`` gripper flags (grippers keep commands).
         calib: the calibration (channel ``j`` = ``calib.channels[j]``).
         score: ``(T,)`` frame scores.
-        threshold: the Hybrid threshold (:func:`training_threshold`).
+        threshold: the Hybrid threshold (:func:`hybrid_threshold` of the training frames' scores,
+            computed in bounded memory by :class:`csdw_core.io.weights_io.WeightsWriter`).
         positive_only: see :func:`hybrid_mask`.
         episode: episode index, for error messages.
 
@@ -133,23 +134,6 @@ def build_targets(
 
 # ---------------------------------------------------------------------------------------
 # the Hybrid rule (DESIGN 3.4): its one owner
-
-
-def training_threshold(
-    scores: np.ndarray, episode_index: np.ndarray, train_episodes: Sequence[int], percentile: float
-) -> float:
-    """The Hybrid threshold of a scored dataset: ``percentile`` of its training frames' scores.
-
-    Args:
-        scores: ``(N,)`` frame scores.
-        episode_index: ``(N,)`` episode of each frame.
-        train_episodes: the calibration's training episodes; when none of them is among
-            the scored frames, every scored frame counts.
-        percentile: in [0, 100] (``CsdwConfig.hybrid_percentile``).
-    """
-    scores = np.asarray(scores, dtype=np.float64)
-    train = np.isin(np.asarray(episode_index), np.asarray(list(train_episodes), dtype=np.int64))
-    return hybrid_threshold([scores[train] if train.any() else scores], percentile)
 
 
 def hybrid_threshold(scores: Iterable[np.ndarray], percentile: float) -> float:

@@ -6,7 +6,6 @@ so that ``csdw --help`` stays fast and one broken stage cannot break the others.
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 from typing import Annotated
 
@@ -118,8 +117,15 @@ def calibrate_cmd(
         f"calibrated {res.channels} channels ({res.channels - res.inactive_channels} active) on "
         f"{res.training_episodes} episodes, k_bar={res.k_bar:g} frames -> {out}"
     )
-    if res.inactive:
-        console.print(f"inactive channels: {', '.join(res.inactive)}")
+    for name in res.inactive:
+        console.print(
+            f"inactive channel {name}: {res.inactive_reasons.get(name, 'range below epsilon')}"
+        )
+    if res.skipped_episodes:
+        console.print(
+            f"skipped {len(res.skipped_episodes)} episode(s) too short to calibrate: "
+            f"{res.skipped_episodes[:10]}"
+        )
 
 
 @app.command("score")
@@ -144,8 +150,7 @@ def score_cmd(
     ] = None,
 ) -> None:
     """Score every frame: X, E, r, C_r, C_l, C_e, score, weight w_t and the Hybrid mask."""
-    from csdw_core.cli.stage_io import run_stage_to_file
-    from csdw_core.pipeline.stages import score, weights
+    from csdw_core.pipeline.stages import score
 
     _refuse_existing(out, overwrite)
     cfg = _config(config)
@@ -160,15 +165,19 @@ def score_cmd(
         episodes=None if eps is None else tuple(eps),
         progress=True,
     )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.scores.") as tmp:
-        scored = score.run(params, Path(tmp))
-        merged = weights.Params(parts=(scored.scores,), calibration=calibration, scoring=cfg)
-        res = run_stage_to_file(weights, merged, out, overwrite=overwrite)
+    # streamed: rows go to the file in row groups as episodes are scored (bounded memory)
+    score.stream_weights(params, out, overwrite=overwrite)
+    import pyarrow.parquet as pq
+
+    from csdw_core.io.weights_io import read_weights_metadata
+
+    stats = pq.read_table(out, columns=["episode_index", "weight", "hybrid"]).to_pandas()
+    w = stats["weight"].to_numpy()
     console.print(
-        f"scored {scored.frames} frames: mean w={res.weight_mean:.3f}, "
-        f"{res.frac_weight_gt_1_2:.1%} with w>1.2, hybrid threshold {res.threshold:.4f} "
-        f"({res.hybrid_fraction:.1%} command targets) -> {out}"
+        f"scored {len(stats)} frames of {stats['episode_index'].nunique()} episodes: "
+        f"mean w={w.mean():.3f}, {(w > 1.2).mean():.1%} with w>1.2, hybrid threshold "
+        f"{read_weights_metadata(out)['threshold']:.4f} "
+        f"({stats['hybrid'].mean():.1%} command targets) -> {out}"
     )
     if sidecar_mcap is not None:
         from csdw_core.io.sidecar import channel_terms_from_calibration, write_sidecars

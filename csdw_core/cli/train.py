@@ -61,6 +61,15 @@ def train_cmd(
     device: Annotated[
         str | None, typer.Option("--device", help="auto, cpu or cuda (overrides the config).")
     ] = None,
+    threads: Annotated[
+        int | None,
+        typer.Option(
+            "--threads",
+            min=1,
+            help="torch CPU threads (default: one per process on machines with <= 2 cores per "
+            "worker, else the worker's share; $CSDW_TORCH_THREADS also sets it).",
+        ),
+    ] = None,
     episodes: Annotated[
         str | None, typer.Option("--episodes", help="Training split, e.g. '0-39' (default all).")
     ] = None,
@@ -87,7 +96,15 @@ def train_cmd(
         from csdw_core.io.lerobot_io import parse_episode_spec, read_info
 
         eps = tuple(parse_episode_spec(episodes, read_info(dataset).episode_indices))
-    cfg = load_model(TrainConfig, config, steps=steps, seed=seed, device=device, train_episodes=eps)
+    cfg = load_model(
+        TrainConfig,
+        config,
+        steps=steps,
+        seed=seed,
+        device=device,
+        num_threads=threads,
+        train_episodes=eps,
+    )
     inputs, initial_files = {}, {}
     if labels is None:
         labels_src, inputs = _build_labels(dataset, weights, calibration, channel_map, csdw_config)
@@ -167,7 +184,11 @@ def evaluate_cmd(
         int, typer.Option("--seed", help="First trial seed (same for every setting).")
     ] = 0,
     workers: Annotated[
-        int | None, typer.Option("--workers", help="Parallel processes (default: available cores).")
+        int | None,
+        typer.Option(
+            "--workers",
+            help="Parallel processes (default: 1 + one per 8 trials, at most the available cores; one torch thread each on <= 2 cores per worker, $CSDW_TORCH_THREADS overrides).",
+        ),
     ] = None,
     videos: Annotated[int, typer.Option("--videos", help="Record MP4s of the first K trials.")] = 0,
     max_steps: Annotated[

@@ -91,7 +91,8 @@ class TrainConfig(BaseModel):
     deterministic: bool = True
     """Call torch.use_deterministic_algorithms (bit-identical CPU reruns with the same seed)."""
     num_threads: int | None = Field(None, ge=1)
-    """torch intra-op CPU threads (None = torch's default)."""
+    """torch intra-op CPU threads (None = csdw_core.threads' policy: one per process when a
+    worker has <= 2 cores, else its share; $CSDW_TORCH_THREADS overrides)."""
     checkpoint_every: int = Field(500, ge=1)
     """Save a resumable checkpoint every this many steps (and at the end)."""
     keep_checkpoints: int = Field(2, ge=1)

@@ -174,8 +174,9 @@ def _bad_datasets(tmp: Path) -> dict[str, tuple[Path, list[str], str]]:
         [],
         "observation.state coordinate 'joint_0' is inf at frame 7",
     )
-    short = [tracking_episode(10, 2), tracking_episode(1, 2)]
-    cases["one-frame episode"] = (make_lerobot_dataset(tmp / "short", short), [], "1 frame(s)")
+    # short episodes are skipped with a count; with none left calibration refuses
+    short = [tracking_episode(1, 2), tracking_episode(2, 2)]
+    cases["only too-short episodes"] = (make_lerobot_dataset(tmp / "short", short), [], "short")
     ok = make_lerobot_dataset(tmp / "ok", [tracking_episode(10, 2, seed=i) for i in range(2)])
     bad_map = tmp / "bad_map.yaml"
     bad_map.write_text("channels:\n  - {name: j, command: joint_0, state: 5}\n")
@@ -200,7 +201,7 @@ def bad_datasets(tmp_path_factory):
         "no paired channels",
         "nan in a frame",
         "inf in a frame",
-        "one-frame episode",
+        "only too-short episodes",
         "map does not fit",
         "bad episode spec",
         "bad config",

@@ -25,7 +25,8 @@ def _episodes(n_eps=2, n=40):
     eps = []
     for _ in range(n_eps):
         cmd = rng.normal(size=(n, 6))
-        st = np.concatenate([cmd[:, :3], rng.normal(size=(n, 1)), cmd[:, 3:]], axis=1)
+        lag = np.vstack([cmd[:1], cmd[:-1]])  # the follower reaches the command a frame later
+        st = np.concatenate([lag[:, :3], rng.normal(size=(n, 1)), lag[:, 3:]], axis=1)
         eps.append({"leader.pos": cmd, OBS_STATE: st, OBS_ENV_STATE: rng.normal(size=(n, 7))})
     return eps
 

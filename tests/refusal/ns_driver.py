@@ -45,7 +45,13 @@ def main() -> int:
     r = subprocess.run(spec["argv"], capture_output=True, text=True, env=ENV, timeout=300)
     print(
         json.dumps(
-            {"rc": r.returncode, "out": r.stdout, "err": r.stderr, "same": tree(area) == before}
+            {
+                "rc": r.returncode,
+                "out": r.stdout,
+                "err": r.stderr,
+                "same": tree(area) == before,
+                "after": sorted(tree(area)),
+            }
         )
     )
     return 0

@@ -4,7 +4,7 @@ Every case builds its inputs in its own ``tmp_path`` and points ``--out`` into
 ``tmp_path/o``; the test then checks: the exit code (2), no traceback, a message
 naming the file or field, and ``o/`` byte-identical before and after (nothing
 written at or beside ``--out``, an existing ``--out`` untouched). Cases whose fix
-belongs to another item of the issue are strict xfails: they flip when it lands.
+belongs to another item of the issue name that item (``fix``); all of them have landed.
 """
 
 from __future__ import annotations
@@ -511,8 +511,6 @@ def _params():
     out = []
     for c in CASES:
         marks = []
-        if c.fix:
-            marks.append(pytest.mark.xfail(strict=True, reason=f"fixed by issue 11 {c.fix}"))
         if c.slow:
             marks.append(pytest.mark.slow)
         out.append(pytest.param(c, id=f"item{c.item}-{c.id}", marks=marks))
@@ -584,9 +582,7 @@ V30_CASES = {
     [
         pytest.param(
             n,
-            marks=[pytest.mark.xfail(strict=True, reason=f"fixed by issue 11 {v[3]}")]
-            if v[3]
-            else [],
+            marks=[],
         )
         for n, v in V30_CASES.items()
     ],

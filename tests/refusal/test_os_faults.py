@@ -53,10 +53,8 @@ OS_CASES = {
 
 def _params():
     out = []
-    for name, (_, _, _, slow, fix) in OS_CASES.items():
+    for name, (_, _, _, slow, _fix) in OS_CASES.items():
         marks = [pytest.mark.slow] if slow else []
-        if fix:
-            marks.append(pytest.mark.xfail(strict=True, reason=f"fixed by issue 11 {fix}"))
         out.append(pytest.param(name, marks=marks))
     return out
 
@@ -90,4 +88,4 @@ def test_os_error_is_a_clean_refusal(name, tmp_path, base):
     flat = " ".join(text.split())
     reason = "read-only file system" if mode == "ro" else "no space left"
     assert reason in flat.lower() and str(area) in flat, text
-    assert res["same"], "the output area changed"
+    assert res["same"], f"the output area changed: {res.get('after')}"

@@ -18,9 +18,9 @@ _MCAP = {"kind": "mcap", "paths": ["x.mcap"], "topic_map": "topics.yaml"}
 PIPELINE_CASES = {
     "unknown_profile": ({"profile": "no_such_profile"}, "profile"),
     "unknown_scoring_key": ({"scoring": {"gamma_typo": 1.0}}, "gamma_typo"),
-    "unknown_train_override": ({"train": {"overrides": {"lrr": 0.1}}}, "lrr"),
+    "unknown_train_key": ({"train": {"lrr": 0.1}}, "lrr"),
     "negative_gamma": ({"scoring": {"gamma": -1}}, "gamma"),
-    "negative_lr": ({"train": {"overrides": {"lr": -1}}}, "lr"),
+    "negative_lr": ({"train": {"lr": -1}}, "lr"),
     "mcap_source_fps_zero": ({"source": {**_MCAP, "fps": 0}}, "fps"),
     "source_name_escapes_work_dir": ({"source": {**_MCAP, "name": "../escape"}}, "name"),
 }
@@ -28,13 +28,7 @@ REGRESSIONS = {"negative_steps": ({"train": {"steps": -1}}, "steps")}
 """Already refused before the fix; kept so they stay refused."""
 
 
-_XFAIL6 = pytest.mark.xfail(strict=True, reason="fixed by issue 11 item 6")
-
-
-@pytest.mark.parametrize(
-    "name",
-    [pytest.param(n, marks=_XFAIL6) for n in PIPELINE_CASES] + list(REGRESSIONS),
-)
+@pytest.mark.parametrize("name", list(PIPELINE_CASES) + list(REGRESSIONS))
 def test_pipeline_config_is_refused_when_built(name):
     from csdw_core.pipeline import load_pipeline_config
 
@@ -44,10 +38,13 @@ def test_pipeline_config_is_refused_when_built(name):
     assert field in str(err.value)
 
 
-@pytest.mark.xfail(strict=True, reason="fixed by issue 11 item 3")
 def test_two_runs_sharing_a_stage_dir_do_not_clash(tmp_path):
     """The second run waits for or reuses the first's stage; it never deletes its staging."""
-    from csdw_core.pipeline import run_stage
+    from csdw_core.pipeline.stages.base import StageResult
+    from csdw_core.pipeline.store import run_stage
+
+    class Who(StageResult):
+        who: str
 
     out = tmp_path / "work" / "stage-x"
     started = threading.Event()
@@ -58,15 +55,15 @@ def test_two_runs_sharing_a_stage_dir_do_not_clash(tmp_path):
         started.set()
         time.sleep(1.0)
         assert (tmp / "a.txt").read_text() == "a", "another run removed this run's staging"
-        return {"who": "a"}
+        return Who(who="a")
 
     def body_b(tmp):
         (tmp / "b.txt").write_text("b")
-        return {"who": "b"}
+        return Who(who="b")
 
     def run(body):
         try:
-            run_stage(out, body)
+            run_stage(out, body, Who)
         except BaseException as exc:  # collected and re-raised below
             errors.append(exc)
 

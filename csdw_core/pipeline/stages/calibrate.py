@@ -49,8 +49,12 @@ class Result(StageResult):
     """Channels whose range is below epsilon (weight contribution 0)."""
     inactive: list[str] = Field(default_factory=list)
     """Their names."""
+    inactive_reasons: dict[str, str] = Field(default_factory=dict)
+    """Why each inactive channel is inactive (constant command, constant state, ...)."""
     training_episodes: int = 0
     """Episodes calibrated on."""
+    skipped_episodes: list[int] = Field(default_factory=list)
+    """Episodes too short to calibrate on (skipped with a warning)."""
 
 
 def label(params: Params) -> str:
@@ -66,7 +70,7 @@ def run(params: Params, out: Path) -> Result:
 
     info = read_info(params.dataset)
     episodes = None if params.episodes is None else list(params.episodes)
-    channels, source = paired_episodes(params.dataset, params.channel_map, episodes)
+    channels, source = paired_episodes(params.dataset, params.channel_map, episodes, min_frames=1)
     n = len(episodes) if episodes is not None else info.num_episodes
     with progress_bar("calibrate", 3 * n, enabled=params.progress) as advance:
         calib = calibrate(
@@ -80,5 +84,7 @@ def run(params: Params, out: Path) -> Result:
         channels=len(calib.channels),
         inactive_channels=len(calib.inactive),
         inactive=list(calib.inactive),
+        inactive_reasons=dict(calib.inactive_reasons),
         training_episodes=len(calib.episodes),
+        skipped_episodes=list(calib.skipped_episodes),
     )

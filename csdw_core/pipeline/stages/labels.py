@@ -29,7 +29,6 @@ CODE = (
     "labels.py",
     "io",
     "pipeline/stages/labels.py",
-    "pipeline/stages/_common.py",
 )
 RESUMABLE = False
 FILE = "labels.parquet"
@@ -68,11 +67,11 @@ def label(params: Params) -> str:
 
 def run(params: Params, out: Path) -> Result:
     """Build every target; write ``out/labels.parquet``."""
+    from csdw_core.calibration_model import check_calibration_applies
     from csdw_core.io.calibration_io import load_calibration
     from csdw_core.io.lerobot_io import iter_episode_frames, paired_episodes, read_info
     from csdw_core.io.weights_io import LabelTable, read_weights, write_label_table
     from csdw_core.labels import build_targets
-    from csdw_core.pipeline.stages._common import check_channels
     from csdw_core.progress import progress_bar
 
     root = Path(params.dataset)
@@ -86,7 +85,7 @@ def run(params: Params, out: Path) -> Result:
     info = read_info(root)
     episodes = None if params.episodes is None else list(params.episodes)
     channels, _ = paired_episodes(root, params.channel_map, episodes)
-    check_channels(calib, channels, root)
+    check_calibration_applies(calib, channels.names, info.fps, file=root)
     scored = {int(k): g for k, g in weights.groupby(EPISODE_INDEX)}
     eps = sorted(scored) if episodes is None else episodes
     keys: dict[str, list[np.ndarray]] = {INDEX: [], EPISODE_INDEX: [], FRAME_INDEX: []}

@@ -38,7 +38,7 @@ class Result(StageResult):
     resumed_from: int
     """Step a killed run resumed from (-1: from scratch)."""
     config: TrainConfig
-    """The resolved config it trained with."""
+    """The resolved config it trained with (``num_threads``: the thread count it used)."""
 
 
 def label(params: Params) -> str:
@@ -48,6 +48,7 @@ def label(params: Params) -> str:
 def run(params: Params, out: Path) -> Result:
     """Train into ``out``, resuming from its last checkpoint."""
     from csdw_core.policy.trainer import train
+    from csdw_core.threads import resolve_threads
 
     result = train(
         params.dataset,
@@ -64,5 +65,7 @@ def run(params: Params, out: Path) -> Result:
         final_loss=float(result.final_loss),
         samples_per_s=float(result.samples_per_s),
         resumed_from=-1 if result.resumed_from is None else int(result.resumed_from),
-        config=params.config,
+        config=params.config.model_copy(
+            update={"num_threads": resolve_threads(params.config.num_threads)}
+        ),
     )

@@ -6,14 +6,19 @@ from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
-import pandas as pd
 
 from csdw_core.config import CsdwConfig
 from csdw_core.constants import EPISODE_INDEX, INDEX
 from csdw_core.pipeline.stages.base import StageParams, StageResult
 
 NAME = "weights"
-CODE = ("config.py", "calibration_model.py", "labels.py", "io", "pipeline/stages/weights.py")
+CODE = (
+    "config.py",
+    "calibration_model.py",
+    "labels.py",
+    "io",
+    "pipeline/stages/weights.py",
+)
 RESUMABLE = False
 FILE = "weights.parquet"
 
@@ -48,33 +53,32 @@ def label(params: Params) -> str:
 
 
 def run(params: Params, out: Path) -> Result:
-    """Merge the chunks, mark Hybrid frames and write ``out/weights.parquet``."""
+    """Stream the chunks into ``out/weights.parquet``, marking Hybrid frames (bounded memory)."""
+    import pyarrow.parquet as pq
+
     from csdw_core.io.calibration_io import load_calibration
-    from csdw_core.io.weights_io import write_weights
-    from csdw_core.labels import hybrid_mask, training_threshold
+    from csdw_core.io.weights_io import WeightsWriter
 
     cfg = params.scoring
-    frame = pd.concat([pd.read_parquet(p) for p in params.parts], ignore_index=True)
-    frame = frame.sort_values(INDEX, kind="stable").reset_index(drop=True)
     calib = load_calibration(params.calibration)
-    scores = frame["score"].to_numpy(dtype=np.float64)
-    threshold = training_threshold(
-        scores, frame[EPISODE_INDEX].to_numpy(), calib.episodes, cfg.hybrid_percentile
-    )
-    frame["hybrid"] = hybrid_mask(scores, threshold, positive_only=cfg.hybrid_positive_only)
     path = out / FILE
-    write_weights(
+    with WeightsWriter(
         path,
-        frame,
-        threshold=threshold,
         gamma=cfg.gamma,
         percentile=cfg.hybrid_percentile,
         config_hash=cfg.config_hash(),
-    )
+        train_episodes=calib.episodes,
+        positive_only=cfg.hybrid_positive_only,
+    ) as writer:
+        for part in params.parts:
+            for batch in pq.ParquetFile(part).iter_batches():
+                table = {c: batch.column(c).to_numpy() for c in batch.schema.names}
+                writer.write(table[INDEX], table[EPISODE_INDEX], table["frame_index"], table)
+    frame = pq.read_table(path, columns=["weight", "hybrid"]).to_pandas()
     w = frame["weight"].to_numpy()
     return Result(
         weights=path,
-        threshold=float(threshold),
+        threshold=float(writer.threshold),
         weight_mean=float(w.mean()),
         weight_max=float(w.max()),
         weight_p90=float(np.percentile(w, 90)),
