@@ -135,7 +135,7 @@ def plot_phase_breakdown(tables: Mapping[str, pd.DataFrame], out: Path) -> Path:
     fig.tight_layout()
     out = Path(out)
     with atomic_path(out, overwrite=True) as tmp:
-        fig.savefig(tmp, format="png", dpi=120)
+        fig.savefig(tmp, format="png", dpi=120, metadata={"Software": "csdw"})
     plt.close(fig)
     return out
 

@@ -50,7 +50,9 @@ def _save(fig: plt.Figure, out_path: str | Path, overwrite: bool) -> Path:
     out_path = Path(out_path)
     try:
         with atomic_path(out_path, overwrite=overwrite) as tmp:
-            fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
+            fig.savefig(
+                tmp, format="png", dpi=110, bbox_inches="tight", metadata={"Software": "csdw"}
+            )
     finally:
         plt.close(fig)
     return out_path

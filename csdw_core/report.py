@@ -401,7 +401,7 @@ def _save(fig, out: Path) -> Path:
 
     out = Path(out)
     with atomic_path(out, overwrite=True) as tmp:
-        fig.savefig(tmp, format="png", dpi=120)
+        fig.savefig(tmp, format="png", dpi=120, metadata={"Software": "csdw"})
     plt.close(fig)
     return out
 

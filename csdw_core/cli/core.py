@@ -60,9 +60,21 @@ EpisodesOpt = Annotated[
 
 
 def _refuse_existing(path: Path, overwrite: bool) -> None:
-    # Fail before minutes of work, not after; the atomic write checks again.
-    if path.exists() and not overwrite:
-        raise OutputExistsError(f"{path} already exists; pass --overwrite to replace it", file=path)
+    """Refuse an existing ``--out`` before minutes of work (the atomic write checks again).
+
+    With ``--overwrite`` only a file csdw made (its signature: see
+    :func:`csdw_core.io.atomic.made_by_csdw`) is replaced; any other file is refused.
+    """
+    from csdw_core.io import atomic
+
+    atomic.check_target(path, overwrite, is_dir=False)
+    if overwrite and path.exists() and not atomic.made_by_csdw(path):
+        raise OutputExistsError(
+            f"{path} exists and is not an output csdw made (no csdw signature); --overwrite "
+            "replaces only csdw's own outputs, so choose another --out",
+            file=path,
+            field="--out",
+        )
 
 
 def _episodes(root: Path, spec: str | None) -> list[int] | None:

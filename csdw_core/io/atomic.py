@@ -184,6 +184,53 @@ def is_own_output(path: str | Path, kind: str | None = None) -> bool:
     return True
 
 
+PNG_SOFTWARE = "csdw"
+"""``Software`` text of every PNG csdw draws (how ``--overwrite`` recognises its figures)."""
+
+
+def made_by_csdw(path: str | Path) -> bool:
+    """Whether a single-file output carries csdw's signature (not just any file at that path).
+
+    ``weights.parquet`` / ``labels.parquet``: ``csdw.*`` schema metadata;
+    ``calibration.json``: a calibration (channels, k_bar, config hash) or a JSON
+    marked ``"tool": "csdw"``; PNG figures: ``Software: csdw``; MCAP logs: a
+    ``csdw`` (sidecar) or ``episode`` (simulator) metadata record; Rerun
+    recordings: csdw's application id. Anything else is not csdw's to replace.
+    """
+    path = Path(path)
+    if path.is_symlink() or not path.is_file():
+        return False
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(1 << 16)
+    except OSError:
+        return False
+    if head[:4] == b"PAR1":
+        return is_own_output(path)
+    if head[:8] == b"\x89PNG\r\n\x1a\n":
+        return f"Software\x00{PNG_SOFTWARE}".encode() in head
+    if head[:5] == b"\x89MCAP":
+        try:
+            from mcap.reader import make_reader
+
+            with path.open("rb") as fh:
+                names = {m.name for m in make_reader(fh).iter_metadata()}
+        except Exception:  # a damaged log is not ours to replace
+            return False
+        return bool(names & {"csdw", "episode"})
+    if head[:4] == b"RRF2" or path.suffix == ".rrd":
+        return b"csdw" in head
+    if path.suffix == ".json" and path.stat().st_size < (16 << 20):
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError):
+            return False
+        return isinstance(data, dict) and (
+            data.get("tool") == "csdw" or {"channels", "k_bar", "config_hash"} <= set(data)
+        )
+    return False
+
+
 def check_target(path: str | Path, overwrite: bool, *, is_dir: bool, kind: str | None = None):
     """Refuse ``path`` when it exists and may not be replaced (nothing is touched).
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from csdw_core.constants import EPISODE_INDEX, FRAME_INDEX, OBS_IMAGES_PREFIX, TIMESTAMP
 from csdw_core.errors import CsdwError, DatasetError, OutputExistsError
-from csdw_core.io.atomic import atomic_path
+from csdw_core.io.atomic import atomic_path, made_by_csdw
 from csdw_core.io.sidecar import TERMS, check_weight_values, episode_weight_rows
 
 APPLICATION_ID = "csdw"
@@ -190,6 +190,12 @@ def write_episode_recording(
     root, weights, out, episode = Path(dataset_root), Path(weights), Path(out), int(episode)
     if out.exists() and not overwrite:  # before any reading; atomic_path checks again
         raise OutputExistsError(f"{out} already exists; pass --overwrite to replace it", file=out)
+    if out.exists() and not made_by_csdw(out):
+        raise OutputExistsError(
+            f"{out} exists and is not a recording csdw made; --overwrite replaces only csdw's "
+            "own outputs, so choose another --out",
+            file=out,
+        )
     info = read_info(root)
     if episode not in info.episode_lengths:
         raise DatasetError(

@@ -418,7 +418,7 @@ def _write_losses(
         ax.legend()
         fig.tight_layout()
         with atomic_path(png_path, overwrite=True) as tmp:
-            fig.savefig(tmp, format="png", dpi=110)
+            fig.savefig(tmp, format="png", dpi=110, metadata={"Software": "csdw"})
         plt.close(fig)
     return csv_path, png_path
 
