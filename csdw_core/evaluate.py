@@ -41,6 +41,38 @@ COMMAND_HZ = 30.0
 """One env step is one command period (1/30 s)."""
 
 
+DEFAULT_TRIAL_SEED = 10_000
+"""First trial seed by default: apart from the simulator's demonstration seeds (0, 1, ...)."""
+
+
+def demo_seeds(run_dir: str | Path) -> set[int]:
+    """Seeds of the demonstrations a training run learned from (empty when none are recorded).
+
+    Read from the run's ``train_config.json`` (``dataset_root``) and that dataset's
+    ``meta/csdw_ingest.json`` (each kept episode's ``seed``, recorded at ingest
+    from the log's ``episode`` metadata).
+    """
+    import json
+
+    run = Path(run_dir)
+    cfg = (
+        run / "train_config.json"
+        if (run / "train_config.json").is_file()
+        else run.parent / "train_config.json"
+    )
+    try:
+        root = json.loads(cfg.read_text()).get("dataset_root")
+        meta = json.loads((Path(root) / "meta" / "csdw_ingest.json").read_text())
+    except (OSError, ValueError, TypeError, AttributeError):
+        return set()
+    episodes = (meta.get("report") or {}).get("episodes") or [] if isinstance(meta, dict) else []
+    return {
+        int(e["seed"])
+        for e in episodes
+        if isinstance(e, dict) and e.get("status") == "kept" and isinstance(e.get("seed"), int)
+    }
+
+
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
     """95% (by default) Wilson score interval ``(lo, hi)`` for ``successes`` out of ``n`` trials.
 

@@ -181,8 +181,21 @@ def evaluate_cmd(
         int, typer.Option("--trials", help="Number of rollouts (trial i uses seed S+i).")
     ],
     seed: Annotated[
-        int, typer.Option("--seed", help="First trial seed (same for every setting).")
-    ] = 0,
+        int | None,
+        typer.Option(
+            "--seed",
+            min=0,
+            help="First trial seed, the same for every setting (default 10000: apart from the "
+            "demonstrations' seeds, which are refused unless --allow-demo-seeds).",
+        ),
+    ] = None,
+    allow_demo_seeds: Annotated[
+        bool,
+        typer.Option(
+            "--allow-demo-seeds",
+            help="Allow trial seeds that repeat a training demonstration's initial conditions.",
+        ),
+    ] = False,
     workers: Annotated[
         int | None,
         typer.Option(
@@ -202,8 +215,19 @@ def evaluate_cmd(
     """Roll the policy out in the benchmark env; stage success rates with 95% Wilson intervals."""
     from rich.table import Table
 
-    from csdw_core.evaluate import evaluate
+    from csdw_core.evaluate import DEFAULT_TRIAL_SEED, demo_seeds, evaluate
 
+    seed = DEFAULT_TRIAL_SEED if seed is None else seed
+    reused = sorted(demo_seeds(run_dir) & set(range(seed, seed + trials)))
+    if reused and not allow_demo_seeds:
+        raise ConfigError(
+            f"trial seeds {seed}..{seed + trials - 1} repeat {len(reused)} seed(s) of the "
+            f"demonstrations this policy learned from (e.g. {reused[:5]}): its rollouts would "
+            "start from training initial conditions; choose another --seed or pass "
+            "--allow-demo-seeds",
+            file=run_dir,
+            field="--seed",
+        )
     s = evaluate(
         run_dir,
         task,

@@ -54,6 +54,16 @@ def resolve_inputs(inputs: Iterable[str | Path]) -> list[Path]:
     return unique
 
 
+def _seed_of(metadata: dict[str, dict[str, str]]) -> int | None:
+    """The demonstration seed of the log's ``episode`` metadata record, if it is a valid one."""
+    raw = metadata.get("episode", {}).get("seed")
+    try:
+        seed = int(raw) if raw is not None else None
+    except ValueError:
+        return None
+    return seed if seed is not None and 0 <= seed < 2**63 else None
+
+
 def _task_of(metadata: dict[str, dict[str, str]], task: str | None) -> str:
     if task:
         return task
@@ -221,6 +231,7 @@ def ingest_mcap(
                         duration_s=ep.duration_s,
                         t_start_ns=int(ep.times_ns[0]),
                         task=ep_task,
+                        seed=_seed_of(rec.metadata),
                     )
                 )
         if not report.kept:

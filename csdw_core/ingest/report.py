@@ -49,6 +49,9 @@ class EpisodeEntry(BaseModel):
     before it was recorded."""
     task: str | None = None
     """Task text stored with the episode."""
+    seed: int | None = Field(default=None, ge=0)
+    """The demonstration's seed, when the log records one (the ``episode`` metadata record
+    of simulated logs); evaluation refuses trial seeds that repeat it."""
     kind: str | None = None
     """Error code of a rejection (``csdw_core.ingest.errors.KINDS``)."""
     reason: str | None = None

@@ -43,6 +43,7 @@ def test_simulated_logs_round_trip(tmp_path, time_source):
     report = ingest_mcap([str(logs / "*.mcap")], map_path, out, FPS, progress=False)
     assert [e.status for e in report.episodes] == ["kept"]
     assert report.episodes[0].task and "cable" in report.episodes[0].task.lower()
+    assert report.episodes[0].seed == demo.seed == 0  # recorded, so evaluation can avoid it
 
     d = read_dataset(out)
     u = np.stack(d[ACTION]).astype(np.float64)
