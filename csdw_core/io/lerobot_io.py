@@ -255,6 +255,18 @@ def _format_path(template: str, info_file: Path, episode: int, **values: int) ->
 _V30_EPISODE_COLUMNS = ("episode_index", "length", "data/chunk_index", "data/file_index")
 
 
+def _chunks_size(raw: dict, info_file: Path) -> int:
+    """``chunks_size`` of ``info.json``: a positive integer (1000 when absent)."""
+    chunks_size = raw.get("chunks_size", 1000)
+    if isinstance(chunks_size, bool) or not isinstance(chunks_size, int) or chunks_size <= 0:
+        raise DatasetError(
+            f"chunks_size must be a positive integer, got {chunks_size!r}",
+            file=info_file,
+            field="chunks_size",
+        )
+    return chunks_size
+
+
 def _read_v30(root: Path, raw: dict) -> DatasetInfo:
     """v3.0 metadata straight from ``meta/`` (pyarrow and json; lerobot is not imported)."""
     info_file = root / INFO_FILE
@@ -264,6 +276,7 @@ def _read_v30(root: Path, raw: dict) -> DatasetInfo:
         if isinstance(ft.get("shape"), list):
             ft["shape"] = tuple(ft["shape"])
     template = _path_template(raw, info_file, ("chunk_index", "file_index"))
+    _chunks_size(raw, info_file)  # unused by reading, but writers append by it: refuse a bad one
     ep_dir = root / "meta" / "episodes"
     files_meta = sorted(ep_dir.glob("**/*.parquet")) if ep_dir.is_dir() else []
     if not ep_dir.is_dir():
@@ -328,13 +341,7 @@ def _read_v21(root: Path, raw: dict) -> DatasetInfo:
     fps = _fps(raw, info_file)
     features = _features(raw, info_file)
     template = _path_template(raw, info_file, ("episode_chunk", "episode_index"))
-    chunks_size = raw.get("chunks_size", 1000)
-    if isinstance(chunks_size, bool) or not isinstance(chunks_size, int) or chunks_size <= 0:
-        raise DatasetError(
-            f"chunks_size must be a positive integer, got {chunks_size!r}",
-            file=info_file,
-            field="chunks_size",
-        )
+    chunks_size = _chunks_size(raw, info_file)
     episodes_file = root / "meta" / "episodes.jsonl"
     episodes = _read_jsonl(episodes_file)
     if not episodes:

@@ -108,3 +108,23 @@ def test_report_flags_are_computed_from_the_trials(tmp_path):
         png = draw(arg, ["cable_insertion"], tmp_path / name)
         with Image.open(png) as im:
             assert im.size[0] > 500
+
+
+def test_a_single_setting_report_has_no_paired_figure(tmp_path):
+    """One trained setting: cells and strip plot, no paired differences (and no crash)."""
+    from csdw_core.pipeline.stages import report
+
+    trials = _trials()
+    one = trials[trials.setting == "csdw"].drop(columns=["task", "setting", "train_seed"])
+    path = tmp_path / "trials.parquet"
+    one[one.index < one.index[0] + 50].to_parquet(path)
+    params = report.Params(
+        title="one setting",
+        policies=(
+            report.PolicyTrials(task="cable_insertion", setting="csdw", train_seed=0, trials=path),
+        ),
+    )
+    res = report.run(params, tmp_path / "out")
+    names = {p.name for p in res.files}
+    assert "seed_rates.png" in names and "gains.png" not in names
+    assert "No paired" not in res.markdown and "CSDW" in res.markdown

@@ -15,6 +15,10 @@ from pathlib import Path
 
 
 def main() -> None:
+    # A Ctrl-C from a terminal reaches a process with Python's own SIGINT handler; a run
+    # started in the background of a non-interactive shell (as CI may be) inherits
+    # SIGINT ignored, so restore the handler to simulate the terminal faithfully.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     name, when, nth, exchange = sys.argv[1:5]
     argv = sys.argv[sys.argv.index("--") + 1 :]
     import csdw_core.io.atomic as atomic

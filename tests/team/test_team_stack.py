@@ -120,7 +120,7 @@ def _config(tmp: Path) -> dict:
     return {
         "profile": "tiny",
         "source": {"kind": "sim", "tasks": ["package_transfer"], "episodes": 2},
-        "train": {"settings": ["command", "csdw"], "steps": 12, "overrides": {"batch_size": 16}},
+        "train": {"settings": ["command", "csdw"], "steps": 12, "batch_size": 16},
         "evaluation": {"trials": 2, "videos": 0, "chunk": 1},
         "runner": "dask",
         "max_workers": 2,

@@ -239,20 +239,15 @@ def run(params: Params, out: Path) -> Result:
         cells.to_csv(out / "table.csv", index=False)
         paired.to_csv(out / "paired.csv", index=False)
         trials.to_parquet(out / "trials.parquet", index=False)
-        gains = plot_gains(paired, tasks, out / "gains.png")
         seeds = plot_seed_rates(cells, tasks, out / "seed_rates.png")
-        files += [out / "table.csv", out / "paired.csv", out / "trials.parquet", gains, seeds]
+        files += [out / "table.csv", out / "paired.csv", out / "trials.parquet", seeds]
+        figures = [(seeds.name, "Per training seed rates, mean and 95% CI")]
+        if not paired.empty:  # one setting alone has no paired difference to draw
+            gains = plot_gains(paired, tasks, out / "gains.png")
+            files.append(gains)
+            figures.insert(0, (gains.name, "Paired differences per task, 95% CI; red: the paper's"))
         table = json.loads(cells.to_json(orient="records"))
-        sections.append(
-            (
-                "Rollouts: stage success (Table 1)",
-                md,
-                [
-                    (gains.name, "Paired differences per task, 95% CI; red: the paper's"),
-                    (seeds.name, "Per training seed rates, mean and 95% CI"),
-                ],
-            )
-        )
+        sections.append(("Rollouts: stage success (Table 1)", md, figures))
     else:
         md = (
             "No rollouts were run (no evaluation task for this data source); "
