@@ -157,6 +157,11 @@ def test_existing_recording_is_refused(scored, tmp_path, capsys):
     argv = ["view", str(scored.dataset), "--weights", str(scored.weights), "--episode", "0"]
     assert run_app([*argv, "--out", str(out)]) == 2
     assert out.read_bytes() == b"keep"
+    # --overwrite replaces only a recording csdw made, never a foreign file
+    assert run_app([*argv, "--out", str(out), "--overwrite"]) == 2
+    assert out.read_bytes() == b"keep"
+    out.unlink()
+    assert run_app([*argv, "--out", str(out)]) == 0
     assert run_app([*argv, "--out", str(out), "--overwrite", "--no-cameras"]) == 0
     ents = _entities(out)
     assert "/csdw/weight" in ents and not any(e.startswith("/cameras") for e in ents)

@@ -192,9 +192,10 @@ def _flow_run_process(worker_pid: int, flow_run_id: str) -> psutil.Process | Non
 def _kill_busy_dask_worker(
     env: dict, worker_pid: int, proc: subprocess.Popen
 ) -> tuple[str, int | None]:
-    """Wait until ``proc``'s flow run trains a policy, then SIGKILL a busy Dask worker process.
+    """Wait until ``proc``'s flow run has a stage running on the cluster (training or rollouts),
+    then SIGKILL the busy Dask worker process.
 
-    Returns the flow run's id and the killed PID (None if training was never seen).
+    Returns the flow run's id and the killed PID (None if no busy worker was ever seen).
     """
     lines: list[str] = []
     while proc.poll() is None:  # the run's id is printed before --watch starts
@@ -219,10 +220,8 @@ def _kill_busy_dask_worker(
                 "POST",
                 "/task_runs/filter",
                 {
-                    "task_runs": {
-                        "name": {"like_": "train "},  # task runs "train <task> <setting> seed N"
-                        "state": {"type": {"any_": ["RUNNING"]}},
-                    },
+                    # any stage running on the cluster: training (seconds) or rollouts (longer)
+                    "task_runs": {"state": {"type": {"any_": ["RUNNING"]}}},
                     "flow_runs": {"id": {"any_": sorted(subflows)}},
                 },
             )
@@ -299,7 +298,7 @@ def test_deployment_runs_on_the_team_stack(stack, tmp_path):
     out_killed, _ = victim_run.communicate(timeout=660)
     runs_s = time.monotonic() - t0
     assert clean.returncode == 0, out_clean[-3000:]
-    assert killed is not None, "no Dask worker was seen during training: " + out_killed[-2000:]
+    assert killed is not None, "no busy Dask worker was seen mid-flow: " + out_killed[-2000:]
     assert victim_run.returncode == 0, out_killed[-3000:]
 
     # Both flow runs completed (the Prefect API says so, not only the CLI).
