@@ -313,9 +313,9 @@ def test_deployment_runs_on_the_team_stack(stack, tmp_path):
             "JOIN experiments e USING (experiment_id)"
         ).fetchall()
         exp_ids = dict(conn.execute("SELECT name, experiment_id FROM experiments").fetchall())
-    policies = [r for r in rows if r[0] == "csdw/package_transfer" and r[1].endswith("__0")]
+    policies = [r for r in rows if r[0] == "csdw/package_transfer" and r[1].endswith(" · s0")]
     assert sorted(r[1] for r in policies) == sorted(
-        ["package_transfer__command__0", "package_transfer__csdw__0"] * 2
+        ["command · package · s0", "csdw · package · s0"] * 2
     )
     assert all(r[2] == "FINISHED" for r in policies)
     pipelines = [r for r in rows if r[0] == "csdw"]
