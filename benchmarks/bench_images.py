@@ -11,16 +11,13 @@ interleaved repeats; the GPU figure (bf16 autocast) only when CUDA is available.
 from __future__ import annotations
 
 import json
-import time
 
 import numpy as np
 import torch
 
-from benchmarks.bench_training import _training_set
+from benchmarks.bench_training import _training_set, step_throughput
 from csdw_core.policy.configuration import PolicyConfig, TrainConfig
 from csdw_core.policy.data import TrainingSet
-from csdw_core.policy.modeling import FlowMatchingPolicy
-from csdw_core.policy.trainer import make_optimizer, training_step
 
 CAMERA = "observation.images.top"
 
@@ -46,20 +43,7 @@ def _samples_per_s(images: bool, steps: int, device: str = "cpu", episodes: int 
     ts = _training_set("csdw", episodes=episodes)
     if images:
         ts = _with_camera(ts, policy_cfg.image_size)
-    torch.manual_seed(0)
-    dev = torch.device(device)
-    policy = FlowMatchingPolicy(cfg.policy, ts.norm_stats()).to(dev)
-    opt = make_optimizer(policy, cfg)
-    for k in range(3):  # warm-up
-        training_step(policy, opt, ts, k, cfg, dev)
-    if dev.type == "cuda":
-        torch.cuda.synchronize()
-    t0 = time.perf_counter()
-    for k in range(steps):
-        training_step(policy, opt, ts, k, cfg, dev)
-    if dev.type == "cuda":
-        torch.cuda.synchronize()
-    return steps * cfg.batch_size / (time.perf_counter() - t0)
+    return step_throughput(ts, cfg)
 
 
 def main(quick: bool = False) -> dict:

@@ -54,26 +54,29 @@ def _training_set(
     )
 
 
+def step_throughput(ts: TrainingSet, cfg: TrainConfig) -> float:
+    """Training samples/s of ``cfg.steps`` optimiser steps on ``ts`` (after 3 warm-up steps)."""
+    torch.manual_seed(0)
+    dev = torch.device(cfg.device)
+    policy = FlowMatchingPolicy(cfg.policy, ts.norm_stats()).to(dev)
+    opt = make_optimizer(policy, cfg)
+    for k in range(3):  # warm-up
+        training_step(policy, opt, ts, k, cfg, dev)
+    if dev.type == "cuda":
+        torch.cuda.synchronize()
+    t0 = time.perf_counter()
+    for k in range(cfg.steps):
+        training_step(policy, opt, ts, k, cfg, dev)
+    if dev.type == "cuda":
+        torch.cuda.synchronize()
+    return cfg.steps * cfg.batch_size / (time.perf_counter() - t0)
+
+
 def _samples_per_s(setting: str, steps: int, threads: int, device: str = "cpu") -> float:
-    cfg = TrainConfig(steps=steps, device=device)
-    ts = _training_set(setting)
     old = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        torch.manual_seed(0)
-        dev = torch.device(device)
-        policy = FlowMatchingPolicy(cfg.policy, ts.norm_stats()).to(dev)
-        opt = make_optimizer(policy, cfg)
-        for k in range(3):  # warm-up
-            training_step(policy, opt, ts, k, cfg, dev)
-        if dev.type == "cuda":
-            torch.cuda.synchronize()
-        t0 = time.perf_counter()
-        for k in range(steps):
-            training_step(policy, opt, ts, k, cfg, dev)
-        if dev.type == "cuda":
-            torch.cuda.synchronize()
-        return steps * cfg.batch_size / (time.perf_counter() - t0)
+        return step_throughput(_training_set(setting), TrainConfig(steps=steps, device=device))
     finally:
         torch.set_num_threads(old)
 
