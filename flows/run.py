@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import shutil
 import sys
@@ -67,14 +68,6 @@ def _prefect_logs_to_file(path: Path) -> Path:
     return path
 
 
-def _quiet_mlflow() -> None:
-    """MLflow's per-artifact progress bars and INFO lines would drown the one progress bar."""
-    import logging
-
-    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
-    logging.getLogger("mlflow").setLevel(logging.ERROR)
-
-
 def _run_with_progress(config) -> dict:
     """The flow with one rich progress bar of its stages and policies on stderr."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -82,6 +75,9 @@ def _run_with_progress(config) -> dict:
     from csdw_core.progress import stderr
     from flows.pipeline import full_pipeline
     from flows.progress import LISTENERS, planned_steps
+
+    # after mlflow's import has configured its loggers: its INFO lines would drown the bar
+    logging.getLogger("mlflow").setLevel(logging.ERROR)
 
     columns = (
         TextColumn("[bold]pipeline[/]"),
@@ -147,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
         return exc.exit_code
 
     log = _prefect_logs_to_file(Path(".state/logs") / time.strftime("run-%Y%m%d-%H%M%S.log"))
-    _quiet_mlflow()
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
     result = _run_with_progress(config)
     print()
     print(result["markdown"])
