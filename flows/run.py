@@ -40,6 +40,10 @@ def _override(spec: str) -> dict:
     return out
 
 
+SMOKE_PROFILES = ("tiny", "small")
+"""Profiles that exercise every stage but are too small to measure supervision."""
+
+
 def _prefect_logs_to_file(path: Path) -> Path:
     """Send Prefect's console logging to ``path`` (set before Prefect is imported).
 
@@ -147,7 +151,14 @@ def main(argv: list[str] | None = None) -> int:
     result = _run_with_progress(config)
     print()
     print(result["markdown"])
-    print(f"Report: {result['report_dir']}/table.md (and .csv, figures)")
+    print(f"Report: {result['report_dir']}/table.md (and .csv, figures, index.html)")
+    if config.profile in SMOKE_PROFILES:
+        print(
+            f"Note: the {config.profile} profile is a smoke run of the whole pipeline (few "
+            "demonstrations, one training seed, few trials); its rates measure nothing. The "
+            "measured Table 1 is `make reproduce-table1` (reports/table1.md; figures in "
+            "BENCHMARKS.md, 'Table 1 in simulation')."
+        )
     print(f"Prefect log: {log}")
     print(f"MLflow pipeline run: {result['pipeline_run_url']}")
     uri = result["tracking_uri"]
