@@ -281,6 +281,7 @@ def _subflow_ids(env: dict, flow_run_id: str) -> set[str]:
     return {s["id"] for s in subs}
 
 
+@pytest.mark.team_chaos
 def test_deployment_runs_on_the_team_stack(stack, tmp_path):
     """Two runs at once through the pool: one clean, one with a Dask worker killed mid-training."""
     import psycopg
@@ -345,3 +346,12 @@ def test_deployment_runs_on_the_team_stack(stack, tmp_path):
         f"startup {stack['startup_s']:.1f} s, both runs {runs_s:.1f} s "
         f"(killed busy Dask worker {killed}; task runs run twice: {reran})"
     )
+
+
+def test_team_stack_starts_healthy_and_stops_clean(stack):
+    """make team-up from nothing: every server answers its health check on a port held by the
+    process we started; make team-down (in the fixture) leaves no process or listener."""
+    from flows.team import health
+
+    report = health(stack["state"])
+    assert report and all(h["owned"] for h in report.values()), report
