@@ -5,16 +5,18 @@ channels: two leader/follower arms of ``tests/core/synthetic.py``, first-order
 lag, quantised encoders, steady offset, a gripper hold) is generated episode by
 episode while it is scored, so memory stays bounded. Reported:
 
-* channel-frames/s of :func:`csdw_core.scoring.score_episode` on one core
-  (process CPU time, which the other jobs of a shared machine inflate less than
-  wall time; the wall-time rate is reported too), generation excluded;
+* channel-frames/s of :func:`csdw_core.scoring.score_episode` on one core with the
+  compiled engine (``engine="numba"``; process CPU time, which the other jobs of a
+  shared machine inflate less than wall time; the wall-time rate is reported too),
+  generation excluded; loading numba (import and machine code) is timed apart;
 * the same for the oracle (``tests/core/oracle.py``) on a subset, and the ratio;
 * the largest difference between the two on that subset (must be < 1e-9);
 * calibration time on the first episodes, and the process's peak RSS;
 * the previous implementation (``csdw_core/scoring.py`` at commit
-  :data:`PREVIOUS_COMMIT`, loaded with ``git show``) against the current one on
-  the same episodes, interleaved, in this run: the rate ratio and their largest
-  difference (bit-identical expected). Skipped when git history is unavailable.
+  :data:`PREVIOUS_COMMIT`, loaded with ``git show``) against the current one's two
+  engines (numpy and numba) on the same episodes, interleaved, best of 3, in this
+  run: the rate ratios and their largest difference (bit-identical expected).
+  Skipped when git history is unavailable.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from csdw_core.scoring import score_episode  # noqa: E402
 
 NAMES = [f"{arm}_{n}" for arm in ("left", "right") for n in syn.LEADER_FOLLOWER_NAMES]
 GRIPPERS = [n.endswith("gripper") for n in NAMES]
-TARGET_RATE = 5e6
+TARGET_RATE = 10e6
 TARGET_RATIO = 100.0
 TARGET_RSS = 2 * 1024**3
 PREVIOUS_COMMIT = "11d6b05"
@@ -73,35 +75,45 @@ def _previous_scoring():
 
 
 def compare_previous(calib, cfg, num_eps: int, num_frames: int, repeats: int = 3) -> dict:
-    """Current vs previous scoring, interleaved on the same episodes (process CPU time)."""
+    """Previous scoring vs the current engines, interleaved, best of ``repeats`` (CPU time)."""
     prev = _previous_scoring()
     if prev is None:
         return {"skipped": "no git history"}
     eps = [bimanual_episode(10_000 + i, num_frames) for i in range(num_eps)]
-    cpu = {"current": 0.0, "previous": 0.0}
-    diff = 0.0
+    runs = {
+        "previous": prev.score_episode,
+        "numpy": lambda ep, c, f: score_episode(ep, c, f, engine="numpy"),
+        "numba": lambda ep, c, f: score_episode(ep, c, f, engine="numba"),
+    }
+    runs["numba"](eps[0], calib, cfg)  # load numba before timing
+    best = dict.fromkeys(runs, float("inf"))
     for _ in range(repeats):
-        for name, fn in (("previous", prev.score_episode), ("current", score_episode)):
+        for name, fn in runs.items():
             c0 = time.process_time()
             for ep in eps:
                 fn(ep, calib, cfg)
-            cpu[name] += time.process_time() - c0
-    for ep in eps[:10]:
-        a, b = prev.score_episode(ep, calib, cfg), score_episode(ep, calib, cfg)
-        diff = max(
-            diff,
-            *(
-                float(np.max(np.abs(getattr(a, k) - getattr(b, k))))
-                for k in ("X", "E", "r", "score", "weight")
-            ),
-        )
-    cf = repeats * num_eps * num_frames * len(NAMES)
+            best[name] = min(best[name], time.process_time() - c0)
+    diff = 0.0
+    for ep in eps:
+        want = prev.score_episode(ep, calib, cfg)
+        for name in ("numpy", "numba"):
+            got = runs[name](ep, calib, cfg)
+            diff = max(
+                diff,
+                *(
+                    float(np.max(np.abs(getattr(want, k) - getattr(got, k))))
+                    for k in ("X", "E", "r", "C_r", "C_l", "C_e", "score", "weight")
+                ),
+            )
+    cf = num_eps * num_frames * len(NAMES)
     return {
         "episodes": num_eps,
-        "repeats": repeats,
-        "current_channel_frames_per_s_cpu": round(cf / cpu["current"]),
-        "previous_channel_frames_per_s_cpu": round(cf / cpu["previous"]),
-        "current_over_previous": round(cpu["previous"] / cpu["current"], 3),
+        "repeats": f"best of {repeats}, interleaved",
+        "previous_channel_frames_per_s_cpu": round(cf / best["previous"]),
+        "numpy_channel_frames_per_s_cpu": round(cf / best["numpy"]),
+        "numba_channel_frames_per_s_cpu": round(cf / best["numba"]),
+        "numpy_over_previous": round(best["previous"] / best["numpy"], 3),
+        "numba_over_previous": round(best["previous"] / best["numba"], 3),
         "max_abs_diff": diff,
     }
 
@@ -139,6 +151,9 @@ def main(quick: bool = False) -> dict:
     cal_cpu = time.process_time() - c0
     del cal_eps
 
+    c0 = time.process_time()
+    score_episode(bimanual_episode(num_eps + 2, 200), calib, cfg, engine="numba")
+    numba_load_cpu = time.process_time() - c0
     score_cpu = 0.0
     score_wall = 0.0
     weights_above = 0
@@ -150,7 +165,7 @@ def main(quick: bool = False) -> dict:
     for i in range(num_eps):
         ep = bimanual_episode(i, num_frames)
         c0, w0 = time.process_time(), time.perf_counter()
-        fs = score_episode(ep, calib, cfg)
+        fs = score_episode(ep, calib, cfg, engine="numba")
         score_cpu += time.process_time() - c0
         score_wall += time.perf_counter() - w0
         weights_above += int((fs.weight > 1.2).sum())
@@ -170,7 +185,7 @@ def main(quick: bool = False) -> dict:
     c0 = time.process_time()
     want = oracle.oracle_frames(sub.command, sub.state, calib, cfg)
     oracle_cpu = time.process_time() - c0
-    got = score_episode(sub, calib, cfg)
+    got = score_episode(sub, calib, cfg, engine="numba")
     max_diff = max(
         float(np.max(np.abs(np.asarray(want[k]) - getattr(got, k))))
         for k in ("X", "E", "r", "C_r", "C_l", "C_e", "score", "weight")
@@ -184,6 +199,8 @@ def main(quick: bool = False) -> dict:
         "frames_per_episode": num_frames,
         "channels": len(NAMES),
         "channel_frames": channel_frames,
+        "engine": "numba",
+        "numba_load_cpu_s": round(numba_load_cpu, 3),
         "score_cpu_s": round(score_cpu, 3),
         "channel_frames_per_s_cpu": round(rate),
         "channel_frames_per_s_wall": round(channel_frames / score_wall),
@@ -198,7 +215,7 @@ def main(quick: bool = False) -> dict:
         "peak_rss_mb": round(peak / 1024**2, 1),
         "total_wall_s": round(time.perf_counter() - t0, 1),
         "targets": {
-            "rate_ge_5M": rate >= TARGET_RATE,
+            "rate_ge_10M": rate >= TARGET_RATE,
             "ratio_ge_100": rate / oracle_rate >= TARGET_RATIO,
             "peak_rss_lt_2GB": peak < TARGET_RSS,
             "oracle_match_1e-9": max_diff < 1e-9,

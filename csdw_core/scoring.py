@@ -96,17 +96,19 @@ def _clip01(x: np.ndarray) -> np.ndarray:
 
 
 def channel_scores_arrays(
-    u: np.ndarray, s: np.ndarray, arrays: ChannelArrays, cfg: CsdwConfig
+    u: np.ndarray,
+    s: np.ndarray,
+    arrays: ChannelArrays,
+    cfg: CsdwConfig,
+    *,
+    engine: str | None = None,
 ) -> ChannelScores:
     """:func:`channel_scores` on calibrated ``u, s`` (each ``(T, J)``).
 
-    Vectorised over the scored ``(t, j)`` entries only: channels are grouped by
-    response time ``k_j`` (so every entry of a group shares its windows ``R`` and
-    ``L``), the scored entries of a group are gathered in frame order, and for
-    each offset ``o`` the entries whose window still fits before the episode end
-    are a prefix of that order. Unscored entries stay 0 in every returned array.
+    Only the scored ``(t, j)`` entries are computed (by the ``engine``, see
+    :data:`SCORING_ENGINES`); unscored entries stay 0 in every returned array.
     """
-    e, scored, out = _channel_values(u, s, arrays, cfg, _CHANNEL_FIELDS)
+    e, scored, out = _channel_values(u, s, arrays, cfg, _CHANNEL_FIELDS, engine)
     return ChannelScores(e=e, scored=scored, **out)
 
 
@@ -122,14 +124,59 @@ def _channel_values(
     arrays: ChannelArrays,
     cfg: CsdwConfig,
     fields: tuple[str, ...],
+    engine: str | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-    """``(e, scored, {field: (T, J)})`` for the channel ``fields`` asked (scoring needs X, E, r)."""
+    """``(e, scored, {field: (T, J)})`` for the channel ``fields`` asked (scoring needs X, E, r).
+
+    ``engine`` is one of :data:`SCORING_ENGINES` (None: :data:`DEFAULT_ENGINE`); every
+    engine gives the same bits.
+    """
     t_len, num_ch = u.shape
     e = u - s
-    abs_e = np.abs(e)
     avail = (t_len - 1 - np.arange(t_len))[:, None]  # (T, 1) offsets left before the end
-    scored = arrays.active & (abs_e > arrays.nu)
+    scored = arrays.active & (np.abs(e) > arrays.nu)
     scored &= avail >= (arrays.k if cfg.episode_end == "unscored" else 1)
+    kernel = _compiled_kernel() if _use_compiled(engine or DEFAULT_ENGINE, u.size) else None
+    if kernel is None:
+        return e, scored, _channel_values_numpy(u, s, e, scored, arrays, cfg, fields)
+    num_fields = 3 if set(fields) <= set(_CHANNEL_FIELDS[:3]) else len(_CHANNEL_FIELDS)
+    vals = kernel(
+        np.ascontiguousarray(u).ravel(),
+        np.ascontiguousarray(s).ravel(),
+        scored.ravel(),
+        num_ch,
+        arrays.k,
+        arrays.nu,
+        arrays.gap_scale,
+        arrays.v,
+        cfg.m,
+        cfg.episode_end == "cut",
+        cfg.unresolved == "noise_aware",
+        cfg.rate_discount == "linear",
+        num_fields,
+    )
+    index = {name: i for i, name in enumerate(_CHANNEL_FIELDS)}
+    return e, scored, {name: vals[index[name]].reshape(t_len, num_ch) for name in fields}
+
+
+def _channel_values_numpy(
+    u: np.ndarray,
+    s: np.ndarray,
+    e: np.ndarray,
+    scored: np.ndarray,
+    arrays: ChannelArrays,
+    cfg: CsdwConfig,
+    fields: tuple[str, ...],
+) -> dict[str, np.ndarray]:
+    """The ``numpy`` engine of :func:`_channel_values` (the oracle of the compiled one).
+
+    Vectorised over the scored entries (``scored``, ``(T, J)``): channels are grouped by
+    response time ``k_j`` (so every entry of a group shares its windows ``R`` and
+    ``L``), the scored entries of a group are gathered in frame order, and for each
+    offset ``o`` the entries whose window still fits before the episode end are a
+    prefix of that order.
+    """
+    t_len, num_ch = u.shape
     out = {name: np.zeros((t_len, num_ch)) for name in fields}
     u_flat, s_flat, e_flat = u.ravel(), s.ravel(), e.ravel()
     cut = cfg.episode_end == "cut"
@@ -223,13 +270,153 @@ def _channel_values(
         vals.update(rho_k=rho_k, p_st=p_st, h=h)
         for name in fields:
             out[name].ravel()[f] = vals[name]
-    return e, scored, out
+    return out
+
+
+def _channel_values_loop(
+    u_flat, s_flat, scored_flat, num_ch, k, nu, gap_scale, v, m, cut, noise_aware, linear, nf
+):
+    """The ``numba`` engine of :func:`_channel_values`: ``(nf, T * J)`` channel values.
+
+    One pass per scored entry ``(t, j)`` over its offsets ``o = 1 .. min(m k_j,
+    T - 1 - t)``, with the operations of :func:`_channel_values_numpy` in the same
+    order (each product and sum rounded on its own: numba without fastmath does not
+    contract them), so both engines give the same bits. Rows follow
+    ``_CHANNEL_FIELDS`` (the first ``nf``). Compiled by :func:`_compiled_kernel`;
+    run as plain Python it is slow but equal.
+    """
+    size = u_flat.size
+    t_len = size // num_ch
+    out = np.zeros((nf, size))
+    for t in range(t_len):
+        left = t_len - 1 - t  # offsets left before the episode end
+        for j in range(num_ch):
+            idx = t * num_ch + j
+            if not scored_flat[idx]:
+                continue
+            kk = k[j]
+            e0 = u_flat[idx] - s_flat[idx]
+            ie = 1.0 / e0
+            a_e = abs(e0)
+            c_off = 1.0 - u_flat[idx] * ie
+            s_off = s_flat[idx] * ie
+            last = min(m * kk, left)
+            sum_cr = rho_k = max_crho = sum_crho = sum_cl = max_rho = sum_rho = sum_h = 0.0
+            # clip(x, 0, 1) is min(max(x, 0), 1): a NaN stays NaN (and the sums carry it)
+            for o in range(1, min(kk - 1, last) + 1):  # R before k: only c(o) counts
+                cc = u_flat[idx + o * num_ch] * ie
+                cc = cc + c_off
+                cc = max(cc, 0.0)
+                sum_cr += min(cc, 1.0)
+            if last < kk and cut:  # the cut interval ends at the last frame: rho(k) there
+                rh = s_flat[idx + last * num_ch] * ie
+                rh = rh - s_off
+                rh = max(rh, 0.0)
+                rho_k = min(rh, 1.0)
+            for o in range(kk, last + 1):  # L = k .. m k (o = k also ends R)
+                fo = idx + o * num_ch
+                rh = s_flat[fo] * ie
+                rh = rh - s_off
+                cc = u_flat[fo] * ie
+                cc = cc + c_off
+                tp = cc - rh  # e_{t+o} / e_t
+                tp = max(tp, 0.0)
+                sum_h += min(tp, 1.0)
+                rh = max(rh, 0.0)
+                rh = min(rh, 1.0)  # rho(o)
+                cc = max(cc, 0.0)
+                cc = min(cc, 1.0)  # c(o)
+                if o == kk:
+                    sum_cr += cc
+                    rho_k = rh
+                tp = cc * rh
+                max_crho = max(max_crho, tp)
+                sum_crho += tp
+                sum_cl += cc
+                max_rho = max(max_rho, rh)
+                sum_rho += rh
+            k_eff = min(kk, left)
+            cnt_l = max(last - kk + 1, 0)
+            c_r = sum_cr / k_eff
+            g = (a_e - nu[j]) / gap_scale[j]
+            g = min(max(g, 0.0), 1.0)
+            big_u = 1.0 - rho_k
+            if noise_aware:
+                big_u = big_u - nu[j] / a_e
+                big_u = min(max(big_u, 0.0), 1.0)
+            x = rho_k * a_e / (k_eff * v[j])
+            if linear:
+                d = 1.0 - x
+                d = min(max(d, 0.0), 1.0)
+            else:
+                d = 1.0 / (1.0 + x * x)
+            big_x = g * c_r * big_u * d
+            p_st = h = r = 0.0
+            if cnt_l > 0:
+                mean_crho = sum_crho / sum_cl if sum_cl > 0 else 0.0
+                p_st = np.sqrt(max_crho * mean_crho)
+                h = sum_h / cnt_l
+                r = big_x * np.sqrt(max_rho * (sum_rho / cnt_l))
+            out[0, idx] = big_x
+            out[1, idx] = big_x * (1.0 - (1.0 - p_st) * (1.0 - h))
+            out[2, idx] = r
+            if nf > 3:
+                out[3, idx] = g
+                out[4, idx] = c_r
+                out[5, idx] = big_u
+                out[6, idx] = d
+                out[7, idx] = rho_k
+                out[8, idx] = p_st
+                out[9, idx] = h
+    return out
+
+
+_KERNEL: list = []
+
+
+def _compiled_kernel():
+    """:func:`_channel_values_loop` compiled by numba (imported on first use, so the
+    CLI's start-up does not pay for it; cached on disk), or None without numba."""
+    if not _KERNEL:
+        try:
+            import numba
+        except ImportError:  # pragma: no cover - numba is a dependency; numpy stays exact
+            _KERNEL.append(None)
+        else:
+            _KERNEL.append(
+                numba.njit(cache=True, nogil=True, error_model="numpy")(_channel_values_loop)
+            )
+    return _KERNEL[0]
+
+
+SCORING_ENGINES = ("auto", "numba", "numpy")
+"""``numba``: the compiled per-entry loop (about 3x the numpy loop's rate); ``numpy``: the
+per-offset vector loop (the oracle); ``auto``: numpy until this process has scored
+:data:`COMPILE_AFTER` channel-frames, numba from then on."""
+DEFAULT_ENGINE = "auto"
+"""The engine scoring uses (numpy wherever numba cannot be imported)."""
+COMPILE_AFTER = 4_000_000
+"""``auto``: channel-frames (``T * J`` summed over calls) scored with numpy before numba
+is loaded. Loading it costs about 0.35 s per process (import and cached machine code;
+about 1 s more when it compiles on first use), what the numpy loop spends on about
+2.5 M channel-frames: small runs (the CLI on a few hundred episodes, tests) never pay
+it, larger ones pay it once and then run at the compiled rate."""
+_SCORED = [0]
+
+
+def _use_compiled(engine: str, channel_frames: int) -> bool:
+    if engine == "auto":
+        _SCORED[0] += channel_frames
+        return _SCORED[0] > COMPILE_AFTER
+    return engine == "numba"
 
 
 _CHANNEL_FIELDS = ("X", "E", "r", "g", "c_R", "U", "D", "rho_k", "p_st", "h")
 
 
-def channel_scores(ep: Episode, calib: Calibration, cfg: CsdwConfig) -> ChannelScores:
+def channel_scores(
+    ep: Episode, calib: Calibration, cfg: CsdwConfig, *, engine: str | None = None
+) -> ChannelScores:
     """Channel scores ``X, E, r`` (each ``(T, J)``) of one episode (DESIGN 3.2, paper eq. 4).
 
     A frame and channel is scored when the gap exceeds the noise floor,
@@ -241,7 +428,7 @@ def channel_scores(ep: Episode, calib: Calibration, cfg: CsdwConfig) -> ChannelS
     check_episode(ep, len(calib.channels))
     arrays = calib.arrays()
     u, s = calibrated_streams(ep.command, ep.state, arrays)
-    return channel_scores_arrays(u, s, arrays, cfg)
+    return channel_scores_arrays(u, s, arrays, cfg, engine=engine)
 
 
 def pool(values: np.ndarray, active: np.ndarray, how: str) -> np.ndarray:
@@ -270,10 +457,10 @@ def effort_change(E_t: np.ndarray, k_bar: int) -> np.ndarray:
 
 
 def _pooled(
-    u: np.ndarray, s: np.ndarray, arrays: ChannelArrays, cfg: CsdwConfig
+    u: np.ndarray, s: np.ndarray, arrays: ChannelArrays, cfg: CsdwConfig, engine: str | None = None
 ) -> dict[str, np.ndarray]:
     """Pooled ``(T,)`` ``X, E, r`` from calibrated ``u, s`` (only those channel fields are kept)."""
-    _, _, out = _channel_values(u, s, arrays, cfg, ("X", "E", "r"))
+    _, _, out = _channel_values(u, s, arrays, cfg, ("X", "E", "r"), engine)
     return {key: pool(out[key], arrays.active, cfg.pool) for key in ("X", "E", "r")}
 
 
@@ -319,7 +506,9 @@ def frame_scores_from_pooled(
     return FrameScores(X=X_t, E=E_t, r=r_t, C_r=C_r, C_l=C_l, C_e=C_e, score=score, weight=weight)
 
 
-def score_episode(ep: Episode, calib: Calibration, cfg: CsdwConfig) -> FrameScores:
+def score_episode(
+    ep: Episode, calib: Calibration, cfg: CsdwConfig, *, engine: str | None = None
+) -> FrameScores:
     """Frame scores and weights ``w_t`` (each ``(T,)``) of one episode (DESIGN 3.3, paper eq. 5).
 
     ``C_r`` from the pooled response cue ``r_t`` (delayed progress), ``C_l`` from
@@ -327,12 +516,13 @@ def score_episode(ep: Episode, calib: Calibration, cfg: CsdwConfig) -> FrameScor
     change of the smoothed ``E_t`` times its level (effort changes); each is
     divided by its dataset cue scale, clipped to [0, 1] and spread over ``k_bar``.
     ``w_t = 1 + gamma * clip(C_r/2 + C_l/4 + C_e/4, 0, 1)``, so
-    ``1 <= w_t <= 1 + gamma``.
+    ``1 <= w_t <= 1 + gamma``. ``engine``: one of :data:`SCORING_ENGINES` (None: the
+    default); each gives the same bits.
     """
     check_episode(ep, len(calib.channels))
     arrays = calib.arrays()
     u, s = calibrated_streams(ep.command, ep.state, arrays)
-    pooled = _pooled(u, s, arrays, cfg)
+    pooled = _pooled(u, s, arrays, cfg, engine)
     fs = frame_scores_from_pooled(pooled["X"], pooled["E"], pooled["r"], calib, cfg)
     bad = ~np.isfinite(fs.weight)
     if bad.any():  # a validated calibration cannot cause this; never write a NaN weight
