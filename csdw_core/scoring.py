@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.ndimage import maximum_filter1d, uniform_filter1d
 
 from csdw_core.calibration_model import ChannelArrays, calibrated_streams, check_episode
 from csdw_core.config import CsdwConfig
@@ -443,6 +442,43 @@ def pool(values: np.ndarray, active: np.ndarray, how: str) -> np.ndarray:
     return np.sqrt((v * v).mean(axis=1))
 
 
+def _nearest_padded(x: np.ndarray, size: int) -> np.ndarray:
+    """``(T + size - 1,)``: ``x`` with ``size // 2`` copies of ``x[0]`` before and the rest
+    of ``x[-1]`` after (scipy.ndimage's ``mode='nearest'``, centred window)."""
+    left = size // 2
+    return np.concatenate([np.full(left, x[0]), x, np.full(size - 1 - left, x[-1])])
+
+
+def moving_max(x: np.ndarray, size: int) -> np.ndarray:
+    """Centred running maximum of a ``(T,)`` array over ``size`` frames, edges repeated.
+
+    Equal to ``scipy.ndimage.maximum_filter1d(x, size, mode="nearest")`` (a maximum is
+    exact), without importing scipy.ndimage (half a second of every CLI start-up).
+    """
+    n = x.shape[0]
+    m, width = _nearest_padded(x, size), 1  # m[i] = max of frames i .. i + width - 1
+    while 2 * width <= size:
+        m = np.maximum(m[:-width], m[width:])
+        width *= 2
+    return np.maximum(m[:n], m[size - width : size - width + n])  # two windows cover one
+
+
+def moving_mean(x: np.ndarray, size: int) -> np.ndarray:
+    """Centred moving average of a ``(T,)`` array over ``size`` frames, edges repeated.
+
+    The running sum of ``scipy.ndimage.uniform_filter1d(x, size, mode="nearest")`` in
+    its order (the first window summed left to right, then ``+= x_in - x_out`` frame by
+    frame as a sequential cumulative sum, each sum divided by ``size``), so the values
+    are scipy's to the last bit, without importing scipy.ndimage.
+    """
+    p = _nearest_padded(np.asarray(x, dtype=np.float64), size)
+    sums = np.empty(p.shape[0] - size + 1)
+    sums[0] = np.add.accumulate(p[:size])[-1]
+    np.subtract(p[size:], p[:-size], out=sums[1:])
+    np.cumsum(sums, out=sums)
+    return np.divide(sums, size, out=sums)
+
+
 def effort_change(E_t: np.ndarray, k_bar: int) -> np.ndarray:
     """Raw effort-change value ``|Ebar_t - Ebar_{t-1}| * max(Ebar_t, Ebar_{t-1})`` (``(T,)``).
 
@@ -450,7 +486,7 @@ def effort_change(E_t: np.ndarray, k_bar: int) -> np.ndarray:
     (edges repeat the end values, within the episode). Frame 0 has no preceding
     frame and gets 0.
     """
-    e_bar = uniform_filter1d(E_t, size=k_bar, mode="nearest") if k_bar > 1 else E_t.copy()
+    e_bar = moving_mean(E_t, k_bar) if k_bar > 1 else E_t.copy()
     out = np.zeros_like(e_bar)
     out[1:] = np.abs(np.diff(e_bar)) * np.maximum(e_bar[1:], e_bar[:-1])
     return out
@@ -482,8 +518,8 @@ def spread(profile: np.ndarray, k_bar: int, how: str) -> np.ndarray:
     if how == "none" or k_bar <= 1:
         return profile
     if how == "max":
-        return maximum_filter1d(profile, size=k_bar, mode="nearest")
-    return uniform_filter1d(profile, size=k_bar, mode="nearest")
+        return moving_max(profile, k_bar)
+    return moving_mean(profile, k_bar)
 
 
 def frame_scores_from_pooled(

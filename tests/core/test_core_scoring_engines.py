@@ -148,3 +148,21 @@ def test_auto_engine_switches_after_the_threshold(monkeypatch):
     assert not scoring._use_compiled("auto", 400)  # exactly at the threshold: still numpy
     assert scoring._use_compiled("auto", 1)
     assert scoring._use_compiled("numba", 0) and not scoring._use_compiled("numpy", 10**9)
+
+
+def test_moving_filters_equal_scipy_ndimage():
+    """Scoring's own running max / moving average are scipy.ndimage's (mode nearest), bitwise."""
+    from scipy.ndimage import maximum_filter1d, uniform_filter1d
+
+    rng = np.random.default_rng(3)
+    for trial in range(400):
+        t_len, size = int(rng.integers(1, 120)), int(rng.integers(1, 40))
+        x = rng.random(t_len) * (rng.random(t_len) < 0.5)  # zeros, as pooled profiles have
+        if trial % 4 == 1:
+            x = np.cumsum(rng.normal(0, 1e3, t_len))  # large, signed: rounding shows
+        np.testing.assert_array_equal(
+            scoring.moving_mean(x, size), uniform_filter1d(x, size, mode="nearest")
+        )
+        np.testing.assert_array_equal(
+            scoring.moving_max(x, size), maximum_filter1d(x, size, mode="nearest")
+        )
