@@ -12,7 +12,13 @@ hours lerobot's frame-by-frame writer would), at each size:
   :class:`csdw_core.io.weights_io.WeightsWriter` (row groups as it goes), the
   change ``csdw score`` needs to stop holding the whole weights table;
 * wall and CPU time (user + system of that child) per frame of each, so linearity
-  can be read across sizes (CPU time is the figure to compare on a loaded machine).
+  can be read across sizes (CPU time is the figure to compare on a loaded machine);
+* the fixed cost, measured in the same run: the same three commands on a
+  1-episode dataset (:data:`BASE_EPISODES`), and beside each raw per-frame figure the
+  marginal one net of it, ``(cpu(n) - cpu(1)) / (frames(n) - frames(1))``.
+
+Each command runs :data:`REPEATS` times at sizes up to 100 episodes (interleaved:
+calibrate, score, stream-score, then again), once above; the least CPU time is kept.
 
 At the largest size up to 1,000 episodes, the calibration is also compared with
 the previous one that held every value (``tests/core/calibration_reference.py``)
@@ -44,6 +50,12 @@ BIN = Path(sys.executable).parent
 FRAMES = 1500
 DISTINCT = 50
 TARGET_RSS_MB = 500
+BASE_EPISODES = 1
+"""The fixed-cost baseline: the same commands on a dataset of this many episodes."""
+REPEATS = 3
+"""Repeats (best CPU time kept) at sizes up to :data:`REPEAT_MAX` episodes."""
+REPEAT_MAX = 100
+COMMANDS = ("calibrate", "score", "stream_score")
 _RUSAGE = (
     "import resource, subprocess, sys, time; t = time.perf_counter(); "
     "rc = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL).returncode; "
@@ -125,7 +137,7 @@ def _measure(cmd: list[str]) -> dict:
         raise RuntimeError(f"{cmd} exited {rc}")
     return {
         "wall_s": round(float(wall), 2),
-        "cpu_s": round(float(cpu), 2),
+        "cpu_s": round(float(cpu), 3),
         "peak_rss_mb": round(int(rss_kb) / 1024, 1),
     }
 
@@ -194,66 +206,94 @@ def _compare_reference(root: Path, calib_path: Path, num_eps: int) -> dict:
     }
 
 
+def _best(runs: list[dict]) -> dict:
+    best = min(runs, key=lambda r: r["cpu_s"])
+    return {**best, "repeats": len(runs)} if len(runs) > 1 else best
+
+
+def _run_size(tmp: Path, n: int, cli_score_max: int) -> dict:
+    """Build an ``n``-episode dataset and measure the three commands on it."""
+    t0 = time.perf_counter()
+    root = build_dataset(tmp / f"ds{n}", n)
+    build_s = time.perf_counter() - t0
+    cal, w, w2 = tmp / f"cal{n}.json", tmp / f"w{n}.parquet", tmp / f"ws{n}.parquet"
+    csdw = str(BIN / "csdw")
+    commands = {
+        "calibrate": [csdw, "calibrate", str(root), "--out", str(cal), "--overwrite"],
+        "score": [csdw, "score", str(root), "--calibration", str(cal), "--out", str(w)],
+        "stream_score": [
+            sys.executable,
+            "-m",
+            "benchmarks.bench_calibrate_score",
+            "--stream-score",
+            str(root),
+            str(cal),
+            str(w2),
+        ],
+    }
+    if n > cli_score_max:
+        del commands["score"]
+    runs: dict[str, list[dict]] = {key: [] for key in commands}
+    for _ in range(REPEATS if n <= REPEAT_MAX else 1):
+        for key, cmd in commands.items():
+            if key == "score" and w.exists():
+                w.unlink()
+            if key == "stream_score" and w2.exists():
+                w2.unlink()
+            runs[key].append(_measure(cmd))
+    row: dict = {"build_s": round(build_s, 1)}
+    row.update({key: _best(r) for key, r in runs.items()})
+    frames = n * FRAMES
+    for key in commands:
+        row[key]["wall_us_per_frame"] = round(row[key]["wall_s"] / frames * 1e6, 2)
+        row[key]["cpu_us_per_frame"] = round(row[key]["cpu_s"] / frames * 1e6, 2)
+    if w.exists():
+        import pandas as pd
+
+        a, b = pd.read_parquet(w), pd.read_parquet(w2)
+        row["stream_score_equals_score"] = bool(a.equals(b))
+        w.unlink()
+    shutil.rmtree(root)
+    w2.unlink()
+    return row
+
+
 def main(quick: bool = False) -> dict:
     default = "10,100" if quick else "10,100,1000"
     sizes = [int(x) for x in os.environ.get("CSDW_BENCH_SIZES", default).split(",")]
     cli_score_max = int(os.environ.get("CSDW_BENCH_CLI_SCORE_MAX", "1000"))
-    csdw = str(BIN / "csdw")
     tmp = Path(tempfile.mkdtemp(prefix="csdw_bench_cs_"))
     results: dict = {"frames_per_episode": FRAMES, "channels": 14, "layout": "v2.1", "sizes": {}}
     try:
+        base = _run_size(tmp, BASE_EPISODES, cli_score_max)
+        results["fixed_cost"] = {"episodes": BASE_EPISODES, **base}
+        print(json.dumps({"fixed_cost": base}), flush=True)
         for n in sizes:
-            t0 = time.perf_counter()
-            root = build_dataset(tmp / f"ds{n}", n)
-            build_s = time.perf_counter() - t0
-            cal, w, w2 = tmp / f"cal{n}.json", tmp / f"w{n}.parquet", tmp / f"ws{n}.parquet"
-            row = {"build_s": round(build_s, 1)}
-            row["calibrate"] = _measure([csdw, "calibrate", str(root), "--out", str(cal)])
-            if n <= cli_score_max:
-                row["score"] = _measure(
-                    [csdw, "score", str(root), "--calibration", str(cal), "--out", str(w)]
-                )
-            row["stream_score"] = _measure(
-                [
-                    sys.executable,
-                    "-m",
-                    "benchmarks.bench_calibrate_score",
-                    "--stream-score",
-                    str(root),
-                    str(cal),
-                    str(w2),
-                ]
-            )
-            frames = n * FRAMES
-            for key in ("calibrate", "score", "stream_score"):
-                if key in row:
-                    row[key]["wall_us_per_frame"] = round(row[key]["wall_s"] / frames * 1e6, 2)
-                    row[key]["cpu_us_per_frame"] = round(row[key]["cpu_s"] / frames * 1e6, 2)
-            if w.exists():
-                import pandas as pd
-
-                a, b = pd.read_parquet(w), pd.read_parquet(w2)
-                row["stream_score_equals_score"] = bool(a.equals(b))
-                w.unlink()
+            row = _run_size(tmp, n, cli_score_max)
+            extra = (n - BASE_EPISODES) * FRAMES
+            for key in COMMANDS:
+                if key in row and extra > 0:
+                    net = (row[key]["cpu_s"] - base[key]["cpu_s"]) / extra * 1e6
+                    row[key]["net_cpu_us_per_frame"] = round(net, 2)
             results["sizes"][n] = row
             print(json.dumps({n: row}), flush=True)
-            shutil.rmtree(root)
-            w2.unlink()
         ref_n = max((n for n in sizes if n <= 1000), default=None)
         if ref_n:
             root = build_dataset(tmp / "ref", ref_n)
-            results["vs_holding_all"] = _compare_reference(root, tmp / f"cal{ref_n}.json", ref_n)
+            cal = tmp / f"cal{ref_n}.json"
+            results["vs_holding_all"] = _compare_reference(root, cal, ref_n)
         largest = results["sizes"][max(sizes)]
-        per_frame = [
-            r["calibrate"]["cpu_us_per_frame"] for n, r in results["sizes"].items() if n >= 100
-        ]
+        rows = results["sizes"].values()
+        raw = [r["calibrate"]["cpu_us_per_frame"] for r in rows]
+        net = [r["calibrate"]["net_cpu_us_per_frame"] for r in rows]
         results["targets"] = {
             "calibrate_rss_lt_500MB_at_largest": largest["calibrate"]["peak_rss_mb"]
             < TARGET_RSS_MB,
             "stream_score_rss_lt_500MB_at_largest": largest["stream_score"]["peak_rss_mb"]
             < TARGET_RSS_MB,
-            "calibrate_cpu_per_frame_within_1.5x_from_100": (
-                max(per_frame) / min(per_frame) <= 1.5 if per_frame else None
+            "calibrate_cpu_per_frame_within_1.5x_all_sizes": max(raw) / min(raw) <= 1.5,
+            "calibrate_net_cpu_per_frame_within_1.5x_all_sizes": (
+                max(net) / min(net) <= 1.5 if min(net) > 0 else None
             ),
         }
         return results
