@@ -6,8 +6,11 @@ is calibrated by the console script, and the same run times ``python -c pass``
 cache (what ``make setup`` now compiles: ``uv sync --compile-bytecode``) and
 without one (``PYTHONPYCACHEPREFIX`` pointed at an empty directory with
 ``PYTHONDONTWRITEBYTECODE=1``, so every module is compiled from source, as in a
-venv installed without bytecode). Median of 3 wall times each; the top
-cumulative import costs of ``csdw calibrate`` come from ``python -X importtime``.
+venv installed without bytecode). Median of 3 wall times each, and the median
+CPU time (user + system of the child) of the cached runs, the steadier figure on
+a shared machine; the top cumulative import costs of ``csdw calibrate`` come from
+``python -X importtime``, which also says whether scipy.ndimage or numba (neither
+needed at this size since issue 16) was imported.
 """
 
 from __future__ import annotations
@@ -27,22 +30,39 @@ ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
 
-def _wall(cmd: list[str], env: dict[str, str]) -> float:
+def _run(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:
+    """Wall and CPU seconds (user + system of the child) of one run of ``cmd``."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run(cmd, env=env, check=True, capture_output=True)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu
 
 
-def _import_top(cmd: list[str], env: dict[str, str], top: int = 6) -> list[list]:
+def _wall(cmd: list[str], env: dict[str, str]) -> float:
+    return _run(cmd, env)[0]
+
+
+def _import_top(cmd: list[str], env: dict[str, str], top: int = 6) -> dict:
     run = subprocess.run(
         [sys.executable, "-X", "importtime", *cmd], env=env, capture_output=True, text=True
     )
-    rows = []
+    rows, names = [], set()
     for line in run.stderr.splitlines():
         m = re.match(r"import time:\s+(\d+) \|\s+(\d+) \|(\s*)(\S+)", line)
+        if m:
+            names.add(m.group(4))
         if m and len(m.group(3)) <= 2:  # top-level imports only
             rows.append((int(m.group(2)) / 1e6, m.group(4)))
-    return [[name, round(s, 2)] for s, name in sorted(rows, reverse=True)[:top]]
+    return {
+        "top_s": [[name, round(s, 2)] for s, name in sorted(rows, reverse=True)[:top]],
+        "imports_scipy_ndimage": "scipy.ndimage" in names,
+        "imports_numba": "numba" in names,
+    }
 
 
 def main(quick: bool = False) -> dict:
@@ -81,11 +101,13 @@ def main(quick: bool = False) -> dict:
                     statistics.median(_wall(cmd, env) for _ in range(repeats)), 2
                 )
             row["uncached_over_cached"] = round(row["no_bytecode_s"] / row["bytecode_cached_s"], 2)
+            cpu = statistics.median(_run(cmd, base)[1] for _ in range(repeats))
+            row["bytecode_cached_cpu_s"] = round(cpu, 2)
             out["commands"][name] = row
         floor = out["commands"]["python -c pass"]["bytecode_cached_s"]
         calib = out["commands"]["csdw calibrate (4 episodes, v3.0)"]["bytecode_cached_s"]
         out["calibrate_over_python_pass"] = round(calib / floor, 1)
-        out["calibrate_import_top_s"] = _import_top(
+        out["calibrate_imports"] = _import_top(
             [
                 "-c",
                 "import sys; from csdw_core.cli import main; main(sys.argv[1:])",

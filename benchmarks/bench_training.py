@@ -10,6 +10,11 @@
 * under a concurrent CPU load (a busy loop in another process, issue 16): the
   thread policy's default (:func:`csdw_core.threads.resolve_threads`) against
   the previous default (torch's own thread count) and against 1 thread;
+* the same through the real ``csdw train`` CLI (:func:`cli_under_load`, ``python -m
+  benchmarks.bench_training --cli-under-load``): a small LeRobot dataset made here,
+  ``csdw calibrate`` + ``csdw score``, then ``csdw train`` for 2,000 steps per
+  variant (default settings, ``--threads 2``, ``--threads 1``) while a busy loop
+  runs, samples/s read from each run's ``train_result.json``;
 * GPU training throughput (bf16 autocast) only when CUDA is available.
 """
 
@@ -115,6 +120,89 @@ def under_load(steps: int, repeats: int = 3) -> dict:
     }
 
 
+def cli_under_load(
+    steps: int = 2000, episodes: int = 8, repeats: int = 1, previous_steps: int | None = None
+) -> dict:
+    """``csdw train`` (the console script) under a busy loop: default vs ``--threads``.
+
+    Variants, interleaved ``repeats`` times (best kept): default settings (no
+    ``--threads``, ``$CSDW_TORCH_THREADS`` unset: the thread policy decides), the
+    previous default (``--threads`` = torch's own count here), and ``--threads 1``.
+    The dataset: ``episodes`` x 1,500 frames x 14 channels of the scoring benchmark's
+    bimanual arms (v2.1, ``benchmarks.bench_calibrate_score.build_dataset``), calibrated
+    and scored with the CLI; the labels are built by ``csdw train --calibration``.
+    ``previous_steps`` (default ``steps``) shortens the previous default's run only:
+    samples/s is a rate, and under load that variant can run 20x slower.
+    """
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    from benchmarks.bench_calibrate_score import build_dataset
+
+    csdw = str(Path(sys.executable).parent / "csdw")
+    env = {k: v for k, v in os.environ.items() if k != "CSDW_TORCH_THREADS"}
+    variants = {
+        "default_settings": [],
+        "previous_default": ["--threads", str(TORCH_DEFAULT_THREADS)],
+        "one_thread": ["--threads", "1"],
+    }
+    tmp = Path(tempfile.mkdtemp(prefix="csdw_bench_train_"))
+    try:
+        root = build_dataset(tmp / "ds", episodes)
+        cal, weights = tmp / "calibration.json", tmp / "weights.parquet"
+        quiet = {"env": env, "check": True, "stdout": subprocess.DEVNULL}
+        subprocess.run([csdw, "calibrate", str(root), "--out", str(cal)], **quiet)
+        subprocess.run(
+            [csdw, "score", str(root), "--calibration", str(cal), "--out", str(weights)], **quiet
+        )
+        base = [csdw, "train", str(root), "--weights", str(weights), "--calibration", str(cal)]
+        base += ["--setting", "csdw"]
+        run_steps = {name: steps for name in variants}
+        run_steps["previous_default"] = previous_steps or steps
+        best: dict[str, dict] = {}
+        busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        try:
+            time.sleep(0.5)
+            for rep in range(repeats):
+                for name, extra in variants.items():
+                    run = tmp / f"run_{name}_{rep}"
+                    t0 = time.perf_counter()
+                    cmd = [*base, "--steps", str(run_steps[name]), "--out", str(run), *extra]
+                    subprocess.run(cmd, **quiet)
+                    wall = time.perf_counter() - t0
+                    result = json.loads((run / "train_result.json").read_text())
+                    rate = float(result["samples_per_s"])
+                    if rate > best.get(name, {}).get("samples_per_s", 0.0):
+                        best[name] = {
+                            "samples_per_s": round(rate, 1),
+                            "steps": int(result["steps"]),
+                            "wall_s": round(wall, 1),
+                        }
+                    shutil.rmtree(run)
+        finally:
+            busy.kill()
+            busy.wait()
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    rate = {name: r["samples_per_s"] for name, r in best.items()}
+    return {
+        "command": "csdw train DS --weights weights.parquet --calibration calibration.json "
+        "--setting csdw --steps STEPS --out RUN [--threads N]",
+        "variants": {name: " ".join(extra) or "(none)" for name, extra in variants.items()},
+        "policy_threads": resolve_threads(),
+        "runs": best,
+        "default_over_previous": round(rate["default_settings"] / rate["previous_default"], 3),
+        "default_over_one_thread": round(rate["default_settings"] / rate["one_thread"], 3),
+        "dataset": f"{episodes} episodes x 1500 frames x 14 channels (v2.1)",
+        "repeats": f"best of {repeats}, interleaved" if repeats > 1 else "1",
+        "load": "one `while True: pass` process",
+        "target_default_over_one_thread_ge_0.5": rate["default_settings"] / rate["one_thread"]
+        >= 0.5,
+    }
+
+
 def _policy_run(tmp: Path) -> Path:
     import csdw_core.sim as sim
     from csdw_core.policy.checkpoint import save_policy
@@ -204,4 +292,24 @@ def main(quick: bool = False) -> dict:
 
 
 if __name__ == "__main__":
-    print(json.dumps(main(), indent=2))
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--cli-under-load",
+        action="store_true",
+        help="only `csdw train` under a busy loop: default vs --threads 2 vs --threads 1",
+    )
+    parser.add_argument("--steps", type=int, default=2000, help="--cli-under-load: train steps")
+    parser.add_argument("--repeats", type=int, default=1, help="--cli-under-load: repeats")
+    parser.add_argument(
+        "--previous-steps", type=int, default=None, help="--cli-under-load: steps of --threads 2"
+    )
+    args = parser.parse_args()
+    if args.cli_under_load:
+        result = cli_under_load(
+            args.steps, repeats=args.repeats, previous_steps=args.previous_steps
+        )
+        print(json.dumps(result, indent=2))
+    else:
+        print(json.dumps(main(), indent=2))
