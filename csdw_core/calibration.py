@@ -677,7 +677,9 @@ def calibrate(
         tick(1)
         if _skip_short(ep, num_ch, None):
             continue
-        raw = raw_profiles(ep, partial, cfg)
+        # the numpy engine (same bits as numba): loading numba would add ~145 MB to the
+        # peak RSS of every large calibration for ~10 % of its CPU time (issue 16)
+        raw = raw_profiles(ep, partial, cfg, engine="numpy")
         for key, sk in prof.items():
             sk.add(raw[key])
     scales = {}

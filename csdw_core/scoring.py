@@ -396,10 +396,11 @@ DEFAULT_ENGINE = "auto"
 """The engine scoring uses (numpy wherever numba cannot be imported)."""
 COMPILE_AFTER = 4_000_000
 """``auto``: channel-frames (``T * J`` summed over calls) scored with numpy before numba
-is loaded. Loading it costs about 0.35 s per process (import and cached machine code;
-about 1 s more when it compiles on first use), what the numpy loop spends on about
-2.5 M channel-frames: small runs (the CLI on a few hundred episodes, tests) never pay
-it, larger ones pay it once and then run at the compiled rate."""
+is loaded. Loading it costs about 0.35 s of CPU per process (import and cached machine
+code; about 1 s more where it compiles on first use), what the numpy loop spends on
+about 2.5 M channel-frames, and adds about 145 MB to the peak RSS (LLVM): runs below
+about 190 episodes of 1,500 frames x 14 channels never pay either, larger ones pay
+once and then score about 3x faster. Calibration always uses numpy (memory first)."""
 _SCORED = [0]
 
 
@@ -500,15 +501,18 @@ def _pooled(
     return {key: pool(out[key], arrays.active, cfg.pool) for key in ("X", "E", "r")}
 
 
-def raw_profiles(ep: Episode, calib: Calibration, cfg: CsdwConfig) -> dict[str, np.ndarray]:
+def raw_profiles(
+    ep: Episode, calib: Calibration, cfg: CsdwConfig, *, engine: str | None = None
+) -> dict[str, np.ndarray]:
     """Frame values before cue scaling (``(T,)`` each): ``r``, ``E``, ``dE`` (and ``X``).
 
     Calibration takes the cue scales (DESIGN 3.3) from these over all training frames.
+    ``engine``: one of :data:`SCORING_ENGINES` (None: the default); the same bits.
     """
     arrays = calib.arrays()
     check_episode(ep, len(calib.channels))
     u, s = calibrated_streams(ep.command, ep.state, arrays)
-    pooled = _pooled(u, s, arrays, cfg)
+    pooled = _pooled(u, s, arrays, cfg, engine)
     pooled["dE"] = effort_change(pooled["E"], calib.k_bar)
     return pooled
 
