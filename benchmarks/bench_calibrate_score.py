@@ -286,6 +286,10 @@ def main(quick: bool = False) -> dict:
         rows = results["sizes"].values()
         raw = [r["calibrate"]["cpu_us_per_frame"] for r in rows]
         net = [r["calibrate"]["net_cpu_us_per_frame"] for r in rows]
+        both = [
+            r["calibrate"]["net_cpu_us_per_frame"] + r["stream_score"]["net_cpu_us_per_frame"]
+            for r in rows
+        ]
         results["targets"] = {
             "calibrate_rss_lt_500MB_at_largest": largest["calibrate"]["peak_rss_mb"]
             < TARGET_RSS_MB,
@@ -294,6 +298,9 @@ def main(quick: bool = False) -> dict:
             "calibrate_cpu_per_frame_within_1.5x_all_sizes": max(raw) / min(raw) <= 1.5,
             "calibrate_net_cpu_per_frame_within_1.5x_all_sizes": (
                 max(net) / min(net) <= 1.5 if min(net) > 0 else None
+            ),
+            "calibrate_plus_stream_score_net_within_1.5x_all_sizes": (
+                max(both) / min(both) <= 1.5 if min(both) > 0 else None
             ),
         }
         return results
