@@ -405,6 +405,8 @@ _SCORED = [0]
 
 
 def _use_compiled(engine: str, channel_frames: int) -> bool:
+    if engine not in SCORING_ENGINES:
+        raise ValueError(f"scoring engine {engine!r}: expected one of {SCORING_ENGINES}")
     if engine == "auto":
         _SCORED[0] += channel_frames
         return _SCORED[0] > COMPILE_AFTER

@@ -148,6 +148,8 @@ def test_auto_engine_switches_after_the_threshold(monkeypatch):
     assert not scoring._use_compiled("auto", 400)  # exactly at the threshold: still numpy
     assert scoring._use_compiled("auto", 1)
     assert scoring._use_compiled("numba", 0) and not scoring._use_compiled("numpy", 10**9)
+    with pytest.raises(ValueError, match="scoring engine 'fast'"):
+        scoring._use_compiled("fast", 1)
 
 
 def test_moving_filters_equal_scipy_ndimage():
