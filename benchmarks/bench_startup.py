@@ -28,6 +28,50 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
+BEFORE_COMMIT = "03b2346"
+"""``csdw_core`` before issue 16's scoring changes (scipy.ndimage imported, no numba)."""
+
+
+def vs_commit(root: Path, tmp: Path, env: dict[str, str], repeats: int = 5) -> dict:
+    """``csdw calibrate`` on ``root``: this tree vs ``csdw_core`` of :data:`BEFORE_COMMIT`.
+
+    The old package is ``git archive``-d into ``tmp`` and put first on ``PYTHONPATH``
+    (same venv, same interpreter); both run ``repeats`` times, interleaved, after one
+    warm-up run each (bytecode written). Skipped without git history.
+    """
+    old = tmp / "before"
+    old.mkdir()
+    try:
+        archive = subprocess.run(
+            ["git", "archive", BEFORE_COMMIT, "csdw_core"], cwd=ROOT, capture_output=True
+        )
+        if archive.returncode != 0:
+            return {"skipped": "no git history"}
+        subprocess.run(["tar", "-x", "-C", str(old)], input=archive.stdout, check=True)
+    except OSError:
+        return {"skipped": "no git"}
+    code = "import sys; from csdw_core.cli import main; main(sys.argv[1:])"
+    cmd = [sys.executable, "-c", code, "calibrate", str(root), "--out", str(tmp / "vs.json")]
+    cmd.append("--overwrite")
+    envs = {
+        f"before_{BEFORE_COMMIT}": {**env, "PYTHONPATH": str(old)},
+        "this_tree": {k: v for k, v in env.items() if k != "PYTHONPATH"},
+    }
+    for e in envs.values():
+        _run(cmd, e)
+    runs: dict[str, list[tuple[float, float]]] = {k: [] for k in envs}
+    for _ in range(repeats):
+        for name, e in envs.items():
+            runs[name].append(_run(cmd, e))
+    out: dict = {"repeats": f"median of {repeats}, interleaved"}
+    for name, r in runs.items():
+        out[name] = {
+            "wall_s": round(statistics.median(w for w, _ in r), 2),
+            "cpu_s": round(statistics.median(c for _, c in r), 3),
+        }
+    before, now = out[f"before_{BEFORE_COMMIT}"]["cpu_s"], out["this_tree"]["cpu_s"]
+    out["cpu_this_over_before"] = round(now / before, 3)
+    return out
 
 
 def _run(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:
@@ -107,6 +151,8 @@ def main(quick: bool = False) -> dict:
         floor = out["commands"]["python -c pass"]["bytecode_cached_s"]
         calib = out["commands"]["csdw calibrate (4 episodes, v3.0)"]["bytecode_cached_s"]
         out["calibrate_over_python_pass"] = round(calib / floor, 1)
+        out["calibrate_vs_before"] = vs_commit(root, tmp, base, repeats=max(repeats, 5))
+        out["load_average"] = [round(x, 1) for x in os.getloadavg()]
         out["calibrate_imports"] = _import_top(
             [
                 "-c",
