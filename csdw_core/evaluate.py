@@ -7,9 +7,12 @@ and a rerun gives the same trials. Outputs (``RUN_DIR/eval/TASK/`` by default)::
 
     trials.parquet   one row per trial: trial, seed, steps, duration_s, success,
                      <stage> (bool, reached), time_to_<stage>_s (NaN if not reached),
-                     stages_reached, replans, wall_s
+                     stages_reached, replans: outcomes only, so the same policy and seeds
+                     give a byte-identical file
     summary.json     {stage: {rate, ci_low, ci_high, successes, trials}}
-    eval.json        task, setting, seeds, workers, trials per minute, video paths
+    eval.json        task, setting, seeds, workers, trials per minute, each trial's wall
+                     time (``trial_wall_s``, the only measure that changes between reruns),
+                     video paths
     videos/          MP4s of the first ``videos`` trials (offscreen rendering)
 
 Trials run in a ``spawn`` process pool when more than one worker is asked for
@@ -393,14 +396,17 @@ def evaluate(
     cols = ["task", "setting", "trial", "seed", "steps", "duration_s", "success"]
     stage_names = TASK_STAGES[task]
     cols += list(stage_names) + [f"time_to_{s}_s" for s in stage_names]
-    cols += ["stages_reached", "replans", "wall_s"]
-    frame = frame[cols + [c for c in frame.columns if c not in cols]]
-    stages = summarise(frame, task)
-    videos_done = [Path(v) for v in frame.get("video", pd.Series(dtype=object)).dropna()]
+    cols += ["stages_reached", "replans"]
+    # wall-clock time goes to eval.json: trials.parquet holds outcomes only (byte-identical reruns)
+    # (and so do video paths, which name the output directory, and rendering errors)
+    trial_wall_s = [round(float(w), 3) for w in frame.pop("wall_s")]
+    videos_done = [Path(v) for v in frame.pop("video").dropna()] if "video" in frame else []
     video_error = None
     if "video_error" in frame:
-        errs = frame["video_error"].dropna()
+        errs = frame.pop("video_error").dropna()
         video_error = str(errs.iloc[0]) if len(errs) else None
+    frame = frame[cols + [c for c in frame.columns if c not in cols]]
+    stages = summarise(frame, task)
     out.mkdir(parents=True, exist_ok=True)
     with atomic_path(trials_path, overwrite=overwrite) as tmp:
         frame.to_parquet(tmp, index=False)
@@ -427,6 +433,7 @@ def evaluate(
         "seeds": [seed, seed + trials - 1],
         "workers": n_workers,
         "trials_per_min": summary.trials_per_min,
+        "trial_wall_s": trial_wall_s,
         "max_steps": max_steps,
         "sim_config": sim_config,
         "videos": [str(v) for v in videos_done],

@@ -186,6 +186,13 @@ class EvalPlan(_Model):
     """Settings whose runs record videos (a video costs about a minute of CPU)."""
     chunk: int = Field(5, ge=1)
     """Trials per mapped evaluation task."""
+    validation_seed: int = Field(50_000, ge=0)
+    """Seed of the first validation trial: the seeds diagnostics roll out on to choose policy
+    and training hyperparameters (``validation_seed .. validation_seed + validation_trials -
+    1``), disjoint from the evaluation seeds (checked) and far from the demonstrations'
+    (0, 1, ...). Table 1 never uses them, and nothing is chosen on the evaluation seeds."""
+    validation_trials: int = Field(20, ge=1)
+    """Number of validation trials per task."""
 
     @pydantic.field_validator("trials")
     @classmethod
@@ -199,15 +206,31 @@ class EvalPlan(_Model):
         """Trial seeds of ``task`` (the same for every setting and training seed)."""
         return list(range(self.seed, self.seed + self.trials_for(task)))
 
+    def validation_seeds(self) -> list[int]:
+        """Validation trial seeds (the same for every task; never evaluation seeds)."""
+        return list(range(self.validation_seed, self.validation_seed + self.validation_trials))
 
-ProfileName = Literal["custom", "tiny", "small", "quick", "full"]
+    @pydantic.model_validator(mode="after")
+    def _validation_apart_from_evaluation(self) -> EvalPlan:
+        counts = self.trials.values() if isinstance(self.trials, dict) else [self.trials]
+        last = self.seed + max(counts) - 1
+        v_last = self.validation_seed + self.validation_trials - 1
+        if self.validation_seed <= last and self.seed <= v_last:
+            raise ValueError(
+                f"validation seeds {self.validation_seed}..{v_last} overlap the evaluation "
+                f"seeds {self.seed}..{last}: move evaluation.validation_seed"
+            )
+        return self
+
+
+ProfileName = Literal["custom", "tiny", "small", "quick", "full", "gpu"]
 
 
 class PipelineConfig(_Model):
     """Everything one pipeline invocation does; the parameter of flow ``csdw``."""
 
     profile: ProfileName = "custom"
-    """Preset this config starts from (tiny, small, quick, full); custom = none."""
+    """Preset this config starts from (tiny, small, quick, full, gpu); custom = none."""
     source: Source = Field(default_factory=SimSource)
     """Where demonstrations come from: sim, mcap or lerobot."""
     scoring: CsdwConfig = Field(default_factory=CsdwConfig)
@@ -260,16 +283,23 @@ class PipelineConfig(_Model):
         if not isinstance(self.source, SimSource):
             return self
         for task in self.source.tasks:
-            demos, trials = _seed_range(self.source, task), _seed_range(self.evaluation, task)
-            if demos is None or trials is None:
-                continue  # a missing per-task count is reported where it is used
-            low, high = max(demos[0], trials[0]), min(demos[1], trials[1])
-            if low <= high:
-                raise ValueError(
-                    f"evaluation seeds {trials[0]}..{trials[1]} of {task} overlap its "
-                    f"demonstration seeds {demos[0]}..{demos[1]} (seeds {low}..{high}): "
-                    "move evaluation.seed past the demonstrations or source.seed below it"
-                )
+            demos = _seed_range(self.source, task)
+            plan = self.evaluation
+            validation = (plan.validation_seed, plan.validation_seed + plan.validation_trials - 1)
+            for what, trials in (
+                ("evaluation", _seed_range(plan, task)),
+                ("validation", validation),
+            ):
+                if demos is None or trials is None:
+                    continue  # a missing per-task count is reported where it is used
+                low, high = max(demos[0], trials[0]), min(demos[1], trials[1])
+                if low <= high:
+                    raise ValueError(
+                        f"{what} seeds {trials[0]}..{trials[1]} of {task} overlap its "
+                        f"demonstration seeds {demos[0]}..{demos[1]} (seeds {low}..{high}): "
+                        f"move evaluation.{'seed' if what == 'evaluation' else 'validation_seed'} "
+                        "past the demonstrations or source.seed below it"
+                    )
         return self
 
     def tasks(self) -> list[str]:
@@ -332,9 +362,40 @@ PROFILES: dict[str, dict[str, Any]] = {
             "tasks": list(TASKS),
             "episodes": {"cable_insertion": 482, "connector_mating": 1044, "package_transfer": 151},
         },
-        "train": {"settings": list(SETTINGS), "seeds": [0, 1, 2], "steps": 20000},
+        "train": {
+            "settings": list(SETTINGS),
+            "seeds": [0, 1, 2],
+            "steps": 20000,
+            "num_threads": 1,
+            "policy": {"state_delta": True},
+        },
         "evaluation": {
             "trials": {"cable_insertion": 35, "connector_mating": 30, "package_transfer": 30},
+            "videos": 2,
+            "chunk": 5,
+        },
+        "chunk_episodes": 50,
+    },
+    # `make reproduce-table1 PROFILE=gpu`: the full profile's data and trials with a larger
+    # policy (4 x 1024 MLP, batch 256, bf16 autocast) trained on CUDA; refused without a GPU.
+    # Rollouts stay on the CPU (one env step per policy call).
+    "gpu": {
+        "source": {
+            "kind": "sim",
+            "tasks": list(TASKS),
+            "episodes": {"cable_insertion": 482, "connector_mating": 1044, "package_transfer": 151},
+        },
+        "train": {
+            "settings": list(SETTINGS),
+            "seeds": [0, 1, 2],
+            "steps": 40000,
+            "batch_size": 256,
+            "lr": 5e-4,
+            "device": "cuda",
+            "policy": {"state_delta": True, "hidden_dim": 1024, "num_layers": 4},
+        },
+        "evaluation": {
+            "trials": {"cable_insertion": 50, "connector_mating": 50, "package_transfer": 50},
             "videos": 2,
             "chunk": 5,
         },

@@ -29,6 +29,10 @@ class PolicyConfig(BaseModel):
     """Size of the sinusoidal embedding of the flow time tau in [0, 1] (even)."""
     flow_steps: int = Field(10, ge=1, le=1000)
     """Euler integration steps from noise (tau = 0) to action (tau = 1) at inference."""
+    noise_scale: float = Field(1.0, ge=0, le=1)
+    """Scale of the initial noise ``A0`` at inference (1: the source the flow was trained
+    from; 0: start every chunk from the origin, a deterministic chunk per observation).
+    Training always draws unit noise."""
     parameterization: Literal["velocity", "sample"] = "sample"
     """What the MLP outputs. ``velocity``: ``v_theta`` directly. ``sample``: the clean chunk
     ``A1_hat``, and ``v_theta = (A1_hat - A_tau) / max(1 - tau, tau_eps)`` (the exact form of the
@@ -37,6 +41,11 @@ class PolicyConfig(BaseModel):
     which a velocity MLP narrower than ``H*D`` cannot do (its chunks stay noisy)."""
     tau_eps: float = Field(0.05, gt=0, lt=1)
     """Floor on ``1 - tau`` in the ``sample`` parameterization (bounds the velocity near tau = 1)."""
+    state_delta: bool = False
+    """Also condition on ``observation.state_delta``: the measured joint positions' change since
+    the previous frame (zero on an episode's first frame), i.e. the joint velocity times 1/30 s.
+    Without it one observation cannot tell a moving arm from a resting one, nor a blocked push
+    from free motion; at inference the controller keeps the previous observation."""
     use_env_state: bool = True
     """Condition on ``observation.environment_state`` (object poses) when the dataset has it."""
     image_keys: tuple[str, ...] = ()

@@ -39,7 +39,7 @@ from csdw_core.constants import (
 from csdw_core.errors import ConfigError, DatasetError
 from csdw_core.io.weights_io import LabelTable
 from csdw_core.policy.chunks import chunk_positions, chunk_weights
-from csdw_core.policy.modeling import ACTION_IS_PAD, ACTION_WEIGHT, NormStats
+from csdw_core.policy.modeling import ACTION_IS_PAD, ACTION_WEIGHT, OBS_STATE_DELTA, NormStats
 from csdw_core.settings import get_setting
 
 TARGET_INDEX = "target_index"
@@ -96,6 +96,8 @@ class TrainingSet:
         if len(np.unique(self.episode_index[starts])) != len(starts):
             raise DatasetError("rows of an episode must be contiguous", field=EPISODE_INDEX)
         self.episode_end = np.repeat(ends, np.diff(np.r_[starts, n]))
+        if OBS_STATE in self.observations and OBS_STATE_DELTA not in self.observations:
+            self.observations[OBS_STATE_DELTA] = state_deltas(self.observations[OBS_STATE], starts)
 
     def __len__(self) -> int:
         return len(self.index)
@@ -139,6 +141,23 @@ class TrainingSet:
         batch[INDEX] = torch.from_numpy(self.index[rows])
         batch[TARGET_INDEX] = torch.from_numpy(self.index[r])
         return batch
+
+
+def state_deltas(state: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """``state[t] - state[t-1]`` within each episode, 0 on its first frame.
+
+    Args:
+        state: ``(N, D)`` joint positions, rows grouped by episode in frame order.
+        starts: ``(E,)`` first row of each episode.
+
+    Returns:
+        ``(N, D)`` float32 (the ``observation.state_delta`` the policy may condition on).
+    """
+    state = np.asarray(state, dtype=np.float32)
+    delta = np.zeros_like(state)
+    delta[1:] = state[1:] - state[:-1]
+    delta[np.asarray(starts, dtype=np.int64)] = 0.0
+    return delta
 
 
 def _label_lookup(

@@ -37,6 +37,8 @@ from csdw_core.policy.images import resize_frames
 
 ACTION_IS_PAD = "action_is_pad"
 """Batch key: ``(B, H)`` bool, True for chunk targets past the episode end."""
+OBS_STATE_DELTA = "observation.state_delta"
+"""Derived observation ``(B, D_s)``: ``observation.state`` minus the previous frame's (0 at a start)."""
 ACTION_WEIGHT = "action_weight"
 """Batch key: ``(B, H)`` float, each target's own frame weight ``w[i_b, q_bn]`` (0 on padding)."""
 
@@ -138,9 +140,16 @@ class FlowMatchingPolicy(nn.Module):
             if key not in stats.features:
                 raise ValueError(f"normalisation stats lack {key!r}")
         self.state_dim = stats.dim(OBS_STATE)
+        if config.state_delta and OBS_STATE_DELTA not in stats.features:
+            raise ValueError(f"normalisation stats lack {OBS_STATE_DELTA!r} (state_delta is on)")
+        delta_dim = self.state_dim if config.state_delta else 0
         self.env_dim = stats.dim(OBS_ENV_STATE) if config.use_env_state else 0
         self.action_dim = stats.dim(ACTION)
-        self.obs_keys = [OBS_STATE] + ([OBS_ENV_STATE] if self.env_dim else [])
+        self.obs_keys = (
+            [OBS_STATE]
+            + ([OBS_STATE_DELTA] if delta_dim else [])
+            + ([OBS_ENV_STATE] if self.env_dim else [])
+        )
         for key in [*self.obs_keys, ACTION]:
             buf = key.replace(".", "_")
             self.register_buffer(
@@ -158,6 +167,7 @@ class FlowMatchingPolicy(nn.Module):
         H, D = config.chunk_size, self.action_dim
         in_dim = (
             self.state_dim
+            + delta_dim
             + self.env_dim
             + len(config.image_keys) * config.image_feature_dim
             + H * D
@@ -240,6 +250,8 @@ class FlowMatchingPolicy(nn.Module):
         b = obs_feat.shape[0]
         shape = (b, self.config.chunk_size, self.action_dim)
         a = torch.randn(shape, generator=generator, device="cpu").to(obs_feat.device)
+        if self.config.noise_scale != 1.0:
+            a = a * self.config.noise_scale
         steps = self.config.flow_steps
         dt = 1.0 / steps
         for k in range(steps):
@@ -249,13 +261,22 @@ class FlowMatchingPolicy(nn.Module):
 
 
 def env_observation_to_batch(
-    obs: dict[str, Any], config: PolicyConfig, device: torch.device | str = "cpu"
+    obs: dict[str, Any],
+    config: PolicyConfig,
+    device: torch.device | str = "cpu",
+    previous_state: np.ndarray | None = None,
 ) -> dict[str, Tensor]:
     """Map one gym observation (``agent_pos``, ``environment_state``, ``pixels``) to a batch of 1.
 
     Camera frames go through :func:`csdw_core.policy.images.resize_frames` (the training rule).
+    With ``config.state_delta``, ``observation.state_delta`` is ``agent_pos - previous_state``
+    (zero when ``previous_state`` is None: the first step, as an episode's first frame).
     """
-    batch = {OBS_STATE: torch.as_tensor(np.asarray(obs["agent_pos"], dtype=np.float32))[None]}
+    state = np.asarray(obs["agent_pos"], dtype=np.float32)
+    batch = {OBS_STATE: torch.as_tensor(state)[None]}
+    if config.state_delta:
+        prev = state if previous_state is None else np.asarray(previous_state, dtype=np.float32)
+        batch[OBS_STATE_DELTA] = torch.as_tensor(state - prev)[None]
     if "environment_state" in obs:
         batch[OBS_ENV_STATE] = torch.as_tensor(
             np.asarray(obs["environment_state"], dtype=np.float32)
@@ -292,18 +313,23 @@ class RecedingHorizonController:
             )
         self.generator = generator
         self._queue: deque[np.ndarray] = deque()
+        self._previous_state: np.ndarray | None = None
         self.replans = 0
 
     def reset(self) -> None:
         self._queue.clear()
+        self._previous_state = None
         self.replans = 0
 
     def act(self, obs: dict[str, Any]) -> np.ndarray:
-        """The next joint target ``(D,)`` for a gym observation."""
+        """The next joint target ``(D,)`` for a gym observation (one call per env step)."""
         if not self._queue:
             device = next(self.policy.parameters()).device
-            batch = env_observation_to_batch(obs, self.policy.config, device)
+            batch = env_observation_to_batch(
+                obs, self.policy.config, device, previous_state=self._previous_state
+            )
             chunk = self.policy.sample_actions(batch, generator=self.generator)[0]
             self._queue.extend(chunk[: self.n_action_steps].cpu().numpy().astype(np.float32))
             self.replans += 1
+        self._previous_state = np.asarray(obs["agent_pos"], dtype=np.float32).copy()
         return self._queue.popleft()

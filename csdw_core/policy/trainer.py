@@ -42,7 +42,7 @@ import shutil
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -101,6 +101,9 @@ class TrainResult:
     loss_png: Path
     samples_per_s: float
     """Training examples per second in this process (excluding checkpoint I/O)."""
+    numerics: dict = field(default_factory=dict)
+    """What decides the float results beyond the seed (:func:`numerics`): recorded, because
+    another CPU (kernels chosen by its instruction set) or torch build gives other bits."""
 
     def to_json(self) -> str:
         d = asdict(self)
@@ -114,6 +117,30 @@ def resolve_device(name: str) -> torch.device:
     if name == "cuda" and not torch.cuda.is_available():
         raise ConfigError("device 'cuda' requested but CUDA is not available", field="device")
     return torch.device(name)
+
+
+def numerics(device: torch.device) -> dict[str, str | int | bool]:
+    """The settings a run's bits depend on besides its config and data (recorded with it).
+
+    On one machine and build, a seeded run is bit-identical; across machines torch's own
+    vector kernels (``cpu_capability``, chosen from the CPU's instruction set unless
+    ``ATEN_CPU_CAPABILITY`` pins it) and MKL's GEMM code path (``MKL_CBWR`` pins it) may
+    differ, and so may the trained weights.
+    """
+    info: dict[str, str | int | bool] = {
+        "torch": torch.__version__,
+        "device": str(device),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "blas_mkl": bool(torch.backends.mkl.is_available()),
+        "intra_op_threads": torch.get_num_threads(),
+        "deterministic_algorithms": torch.are_deterministic_algorithms_enabled(),
+    }
+    for env in ("ATEN_CPU_CAPABILITY", "MKL_CBWR", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        if os.environ.get(env):
+            info[env] = os.environ[env]
+    if device.type == "cuda":
+        info["cuda_device"] = torch.cuda.get_device_name(device)
+    return info
 
 
 def learning_rate(step: int, cfg: TrainConfig) -> float:
@@ -591,6 +618,7 @@ def fit(
             losses_csv=csv_path,
             loss_png=png_path,
             samples_per_s=trained * cfg.batch_size / compute_s if compute_s > 0 else float("nan"),
+            numerics=numerics(device),
         )
         write_text_atomic(result_path, result.to_json(), overwrite=True)
         return result

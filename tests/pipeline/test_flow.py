@@ -354,7 +354,7 @@ def test_kill_during_training_then_rerun_resumes(tmp_path):
     assert clean.returncode == 0, clean.stdout[-3000:] + clean.stderr[-3000:]
     a = pd.read_parquet(Path(killed_cfg.report_dir) / "trials.parquet")
     b = pd.read_parquet(Path(clean_cfg.report_dir) / "trials.parquet")
-    pd.testing.assert_frame_equal(a.drop(columns="wall_s"), b.drop(columns="wall_s"))
+    pd.testing.assert_frame_equal(a, b)
     # The trained weights are identical too, not only the rollout outcomes, and the
     # killed run really resumed from a checkpoint rather than starting over.
     (ka,) = work.glob("package_transfer/train-*/policy/model.safetensors")

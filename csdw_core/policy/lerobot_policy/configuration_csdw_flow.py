@@ -51,10 +51,15 @@ class CsdwFlowConfig(PreTrainedConfig):
     """Size of the sinusoidal flow-time embedding (even)."""
     flow_steps: int = _default(_P, "flow_steps")
     """Euler integration steps from noise to action at inference."""
+    noise_scale: float = _default(_P, "noise_scale")
+    """Scale of the initial noise at inference (1: the trained source)."""
     parameterization: str = _default(_P, "parameterization")
     """MLP output: ``sample`` (the clean chunk) or ``velocity``."""
     tau_eps: float = _default(_P, "tau_eps")
     """Floor on ``1 - tau`` in the ``sample`` parameterization."""
+    state_delta: bool = _default(_P, "state_delta")
+    """Condition on the change of ``observation.state`` since the previous frame (not
+    supported here: LeRobot serves one observation frame, ``n_obs_steps = 1``)."""
     use_env_state: bool = _default(_P, "use_env_state")
     """Condition on ``observation.environment_state`` when it is an input feature."""
     image_size: int = _default(_P, "image_size")
@@ -91,6 +96,11 @@ class CsdwFlowConfig(PreTrainedConfig):
         super().__post_init__()
         if self.n_obs_steps != 1:
             raise ValueError(f"n_obs_steps: only 1 is supported, got {self.n_obs_steps}")
+        if self.state_delta:
+            raise ValueError(
+                "state_delta: not supported by the LeRobot policy (one observation frame); "
+                "train it with `csdw train` or the pipeline"
+            )
         self.policy_config()  # validate the architecture fields now
 
     def policy_config(self) -> PolicyConfig:
