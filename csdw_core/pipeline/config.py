@@ -333,26 +333,43 @@ PROFILES: dict[str, dict[str, Any]] = {
     # The test suite's profile: two tasks, a handful of everything.
     "tiny": {
         "source": {"kind": "sim", "tasks": ["cable_insertion", "package_transfer"], "episodes": 3},
-        "train": {"settings": list(SETTINGS), "seeds": [0], "steps": 20},
+        "train": {
+            "settings": list(SETTINGS),
+            "seeds": [0],
+            "steps": 20,
+            "policy": {"state_delta": True},
+        },
         "evaluation": {"trials": 2, "videos": 0, "chunk": 1},
         "chunk_episodes": 2,
     },
     # `make run`: every task and setting, small enough for a coffee break.
     "small": {
         "source": {"kind": "sim", "tasks": list(TASKS), "episodes": 30},
-        "train": {"settings": list(SETTINGS), "seeds": [0], "steps": 4000, "num_threads": 1},
+        "train": {
+            "settings": list(SETTINGS),
+            "seeds": [0],
+            "steps": 4000,
+            "num_threads": 1,
+            "policy": {"state_delta": True},
+        },
         "evaluation": {"trials": 10, "videos": 1, "video_settings": ["csdw"], "chunk": 5},
         "chunk_episodes": 10,
     },
-    # `make reproduce-table1` (default): under 45 minutes on a 2-core CPU.
-    # 80 demos/task, 16k steps x batch 64 (~25 epochs of cable_insertion's 42k frames); one
-    # run without videos took 1223 s wall (~60 s per training run). One torch thread: on the
-    # shared 2-core machine two threads collapse to ~0.5-1k samples/s when another process
-    # holds a core (1 thread: ~16-18k samples/s).
+    # `make reproduce-table1` (default): three training seeds x 50 paired trials per policy.
+    # 80 demos/task, 16k steps x batch 64 (~25 epochs of cable_insertion's 42k frames), the
+    # state-delta observation (Command-only validation diagnostics, BENCHMARKS.md). 36
+    # training runs (~60 s each on a quiet core at ~16-18k samples/s, one torch thread: on
+    # two shared cores two threads collapse to ~0.5-1k samples/s) and 1,800 trials.
     "quick": {
         "source": {"kind": "sim", "tasks": list(TASKS), "episodes": 80},
-        "train": {"settings": list(SETTINGS), "seeds": [0], "steps": 16000, "num_threads": 1},
-        "evaluation": {"trials": 30, "videos": 1, "video_settings": ["csdw"], "chunk": 10},
+        "train": {
+            "settings": list(SETTINGS),
+            "seeds": [0, 1, 2],
+            "steps": 16000,
+            "num_threads": 1,
+            "policy": {"state_delta": True},
+        },
+        "evaluation": {"trials": 50, "videos": 1, "video_settings": ["csdw"], "chunk": 10},
         "chunk_episodes": 10,
     },
     # `make reproduce-table1 PROFILE=full`: the paper's demonstration and trial counts.

@@ -67,5 +67,43 @@ def test_training_runs_share_every_hyperparameter_but_the_seed():
     a, b = cfg.train.run_config(0), cfg.train.run_config(1)
     assert a.model_dump(exclude={"seed"}) == b.model_dump(exclude={"seed"})
     assert (a.seed, b.seed, a.steps, a.num_threads) == (0, 1, 16000, 1)
+    # Table 1's budget: >= 3 training seeds, >= 50 trials per seed on every task
+    assert len(cfg.train.seeds) >= 3
+    assert all(len(cfg.evaluation.seeds_for(t)) >= 50 for t in cfg.tasks())
+
+
+@pytest.mark.parametrize("profile", ["tiny", "small", "quick", "full", "gpu"])
+def test_validation_seeds_are_neither_evaluation_nor_demonstration_seeds(profile):
+    cfg = PipelineConfig(profile=profile)
+    validation = set(cfg.evaluation.validation_seeds())
+    assert len(validation) == cfg.evaluation.validation_trials
+    for task in cfg.tasks():
+        assert not validation & set(cfg.evaluation.seeds_for(task))
+        assert not validation & set(cfg.source.seeds_for(task))
+
+
+def test_overlapping_validation_seeds_are_refused():
+    with pytest.raises(ConfigError, match=r"validation seeds 10010\.\.10029 overlap"):
+        load_pipeline_config(None, evaluation={"trials": 30, "validation_seed": 10_010})
+    with pytest.raises(ConfigError, match=r"validation seeds 5\.\.24 of cable_insertion overlap"):
+        load_pipeline_config(
+            None, source={"kind": "sim", "episodes": 30}, evaluation={"validation_seed": 5}
+        )
+
+
+def test_the_gpu_profile_trains_a_larger_policy_on_cuda_only():
+    from csdw_core.policy.trainer import resolve_device
+
+    gpu, quick = PipelineConfig(profile="gpu"), PipelineConfig(profile="quick")
+    assert gpu.train.device == "cuda" and quick.train.device == "auto"
+    assert gpu.train.policy.hidden_dim > quick.train.policy.hidden_dim
+    assert gpu.train.policy.state_delta == quick.train.policy.state_delta
+    import torch
+
+    # "auto" (every other profile, tests and CI) takes CUDA only when there is one
+    assert resolve_device("auto") == torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match="CUDA is not available"):
+            resolve_device(gpu.train.device)
     with pytest.raises(ConfigError, match=r"train\.seeds"):
         load_pipeline_config(None, train={"seed": 3})
