@@ -191,16 +191,37 @@ def main(quick: bool = False) -> dict:
         "steps_per_trial": max_steps,
         "note": "untrained policy, cable_insertion, spawn start-up included in the 2-worker figure",
     }
-    if torch.cuda.is_available():
-        gpu = _samples_per_s("csdw", steps * 4, threads=2, device="cuda")
-        out["gpu_train_samples_per_s"] = {
-            "csdw_bf16": round(gpu, 1),
-            "over_cpu_2_threads": round(gpu / csdw, 2),
-            "device": torch.cuda.get_device_name(0),
-        }
-    else:
-        out["gpu_train_samples_per_s"] = "no GPU"
+    out["gpu_train_samples_per_s"] = gpu_samples_per_s(steps, csdw)
     return out
+
+
+def gpu_samples_per_s(steps: int, cpu_default: float) -> dict | str:
+    """CUDA training samples/s beside CPU: the default policy, and the ``gpu`` profile's policy.
+
+    ``cpu_default``: the default policy's CPU samples/s (2 threads) measured in this run.
+    The ``gpu`` profile's policy (its ``train`` fields: width, depth, batch, state delta)
+    is timed on CUDA and, for the same few steps, on one CPU thread.
+    """
+    if not torch.cuda.is_available():
+        return "no GPU"
+    from csdw_core.pipeline.config import PipelineConfig
+
+    gpu_default = _samples_per_s("csdw", steps * 4, threads=2, device="cuda")
+    plan = PipelineConfig(profile="gpu").train
+    big = plan.run_config(0).model_copy(update={"steps": steps})
+    ts = _training_set("csdw")
+    on_gpu = step_throughput(ts, big)
+    torch.set_num_threads(1)
+    on_cpu = step_throughput(ts, big.model_copy(update={"device": "cpu", "steps": 5}))
+    return {
+        "default_policy_bf16": round(gpu_default, 1),
+        "default_over_cpu_2_threads": round(gpu_default / cpu_default, 2),
+        "gpu_profile_policy_bf16": round(on_gpu, 1),
+        "gpu_profile_policy_cpu_1_thread": round(on_cpu, 1),
+        "gpu_profile_policy": f"{plan.policy.num_layers}x{plan.policy.hidden_dim} MLP, "
+        f"batch {plan.batch_size}, state delta {plan.policy.state_delta}",
+        "device": torch.cuda.get_device_name(0),
+    }
 
 
 if __name__ == "__main__":
