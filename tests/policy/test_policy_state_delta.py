@@ -83,3 +83,26 @@ def test_the_controller_feeds_the_change_since_the_previous_step(synth):
     ctl.reset()
     ctl.act({"agent_pos": states[2], "environment_state": np.zeros(d_e, np.float32)})
     np.testing.assert_allclose(seen[-1], np.zeros(d_s))  # a reset forgets the previous step
+
+
+def test_a_state_delta_policy_exports_to_lerobot_with_the_delta_as_an_input(synth, tmp_path):
+    """The MLflow model of a pipeline run goes through this export: same chunks, delta included."""
+    from csdw_core.policy.lerobot_policy.convert import export_lerobot_policy, load_lerobot_policy
+
+    obs, lab, w = synth
+    ts = build_training_set(obs, lab, w, "command", H)
+    policy_cfg = PolicyConfig(chunk_size=H, n_action_steps=2, hidden_dim=16, state_delta=True)
+    cfg = TrainConfig(steps=2, batch_size=4, warmup_steps=0, device="cpu", policy=policy_cfg)
+    result = fit(ts, tmp_path / "run", cfg, progress=False)
+    lerobot, pre, post = load_lerobot_policy(
+        export_lerobot_policy(result.policy_dir, tmp_path / "lerobot")
+    )
+    assert lerobot.config.state_delta and OBS_STATE_DELTA in lerobot.config.input_features
+    project = load_policy(result.policy_dir)
+    batch = ts.get_batch([3, 11])
+    inputs = {k: batch[k] for k in project.obs_keys}
+    want = project.sample_actions(inputs, generator=torch.Generator().manual_seed(2))
+    chunk = lerobot.predict_action_chunk(
+        pre(dict(inputs)), generator=torch.Generator().manual_seed(2)
+    )
+    torch.testing.assert_close(post(chunk), want, rtol=1e-5, atol=1e-5)

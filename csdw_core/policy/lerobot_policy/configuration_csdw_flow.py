@@ -19,6 +19,9 @@ from pydantic import ValidationError
 
 from csdw_core.policy.configuration import PolicyConfig, TrainConfig
 
+STATE_DELTA = "observation.state_delta"
+"""The derived input of a ``state_delta`` policy (csdw_core.policy.modeling.OBS_STATE_DELTA)."""
+
 _P = PolicyConfig.model_fields
 _T = TrainConfig.model_fields
 
@@ -58,8 +61,9 @@ class CsdwFlowConfig(PreTrainedConfig):
     tau_eps: float = _default(_P, "tau_eps")
     """Floor on ``1 - tau`` in the ``sample`` parameterization."""
     state_delta: bool = _default(_P, "state_delta")
-    """Condition on the change of ``observation.state`` since the previous frame (not
-    supported here: LeRobot serves one observation frame, ``n_obs_steps = 1``)."""
+    """Condition on ``observation.state_delta`` (the change of ``observation.state`` since the
+    previous frame), an input feature the caller supplies: a policy exported from a
+    ``csdw`` run that used it (LeRobot datasets do not carry it)."""
     use_env_state: bool = _default(_P, "use_env_state")
     """Condition on ``observation.environment_state`` when it is an input feature."""
     image_size: int = _default(_P, "image_size")
@@ -96,11 +100,6 @@ class CsdwFlowConfig(PreTrainedConfig):
         super().__post_init__()
         if self.n_obs_steps != 1:
             raise ValueError(f"n_obs_steps: only 1 is supported, got {self.n_obs_steps}")
-        if self.state_delta:
-            raise ValueError(
-                "state_delta: not supported by the LeRobot policy (one observation frame); "
-                "train it with `csdw train` or the pipeline"
-            )
         self.policy_config()  # validate the architecture fields now
 
     def policy_config(self) -> PolicyConfig:
@@ -140,6 +139,11 @@ class CsdwFlowConfig(PreTrainedConfig):
             raise ValueError("csdw_flow needs an observation.state input feature")
         if self.action_feature is None:
             raise ValueError("csdw_flow needs an action output feature")
+        if self.state_delta and STATE_DELTA not in self.input_features:
+            raise ValueError(
+                f"csdw_flow with state_delta needs an {STATE_DELTA} input feature "
+                "(the change of observation.state since the previous frame)"
+            )
         for key, ft in self.image_features.items():
             if ft.type is not FeatureType.VISUAL or len(ft.shape) != 3 or ft.shape[0] != 3:
                 raise ValueError(f"image feature {key} must be (3, h, w), got {ft.shape}")

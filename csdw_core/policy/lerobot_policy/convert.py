@@ -36,7 +36,7 @@ from csdw_core.policy.lerobot_policy.modeling_csdw_flow import CsdwFlowPolicy
 from csdw_core.policy.lerobot_policy.processor_csdw_flow import (
     make_csdw_flow_pre_post_processors,
 )
-from csdw_core.policy.modeling import FlowMatchingPolicy
+from csdw_core.policy.modeling import OBS_STATE_DELTA, FlowMatchingPolicy
 
 LEROBOT_POLICY_DIR = "lerobot_policy"
 """Default name of the converted policy inside a run directory."""
@@ -46,6 +46,8 @@ SOURCE_FILE = "csdw_source.json"
 def _features(policy: FlowMatchingPolicy) -> tuple[dict, dict]:
     cfg = policy.config
     inputs = {OBS_STATE: PolicyFeature(type=FeatureType.STATE, shape=(policy.state_dim,))}
+    if cfg.state_delta:
+        inputs[OBS_STATE_DELTA] = PolicyFeature(type=FeatureType.STATE, shape=(policy.state_dim,))
     if policy.env_dim:
         inputs[OBS_ENV_STATE] = PolicyFeature(type=FeatureType.ENV, shape=(policy.env_dim,))
     for key in cfg.image_keys:

@@ -27,6 +27,7 @@ from csdw_core.policy.loss import weighted_flow_loss
 from csdw_core.policy.modeling import (
     ACTION_IS_PAD,
     ACTION_WEIGHT,
+    OBS_STATE_DELTA,
     FlowMatchingPolicy,
     NormStats,
 )
@@ -37,6 +38,8 @@ def identity_stats(config: CsdwFlowConfig) -> NormStats:
     feats = {OBS_STATE: config.robot_state_feature, ACTION: config.action_feature}
     if config.env_state_feature is not None:
         feats[OBS_ENV_STATE] = config.env_state_feature
+    if config.state_delta:
+        feats[OBS_STATE_DELTA] = config.input_features[OBS_STATE_DELTA]
     return NormStats(
         {
             key: {"mean": [0.0] * int(ft.shape[0]), "std": [1.0] * int(ft.shape[0])}
