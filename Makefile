@@ -69,7 +69,7 @@ team-up: $(STAMP)  ## the team stack without Docker: Postgres, SeaweedFS S3, MLf
 team-down:  ## stop what `make team-up` started and check that nothing still listens
 	$(BIN)/python -m flows.team down --state $(TEAM_STATE)
 
-reproduce-table1: $(STAMP)  ## Table 1 in simulation: PROFILE=quick (default, < 45 min) or full
+reproduce-table1: $(STAMP)  ## Table 1 in simulation: PROFILE=quick (default: 3 seeds x 50 paired trials, target < 60 min on 2 cores) or full
 	$(BIN)/python -m flows.run --profile $(PROFILE) --report-dir reports/table1-$(PROFILE)
 	cp reports/table1-$(PROFILE)/table.md reports/table1.md
 	cp reports/table1-$(PROFILE)/table.csv reports/table1.csv
