@@ -29,6 +29,7 @@ from csdw_core.pipeline import driver
 from csdw_core.pipeline.config import PipelineConfig
 from csdw_core.pipeline.stages.base import StageParams, StageResult
 from csdw_core.pipeline.store import flatten
+from flows import stage_worker
 from flows.models import log_policy_model, register_best
 from flows.progress import RunProgress
 from flows.tracking import PIPELINE_EXPERIMENT, Tracker, git_commit, run_name, short_task
@@ -37,8 +38,93 @@ IO_STAGES = ("simulate", "ingest")
 """Stages that only read and write files: the only ones that retry."""
 
 
+STAGE_GATE_ENV = "CSDW_STAGE_GATE"
+"""``<stage>:<directory>``: hold the first task run of ``<stage>`` at a gate (fault-injection tests).
+
+The first run of that stage to arrive claims the gate (``<dir>/claimed`` holds its
+label), appends the PID of the process it runs in to ``<dir>/attempts`` (one line
+per attempt: a rerun after a killed worker adds a line) and waits, before the stage
+starts, until ``<dir>/go`` exists. Every other task run passes straight through.
+So a test knows for certain which process holds a running stage (no timing
+guess), can kill it, see the rerun arrive, and release it. Unset: no effect."""
+STAGE_GATE_TIMEOUT_S = 900.0
+"""A held stage fails after this long without ``go`` (a test that died must not hang a worker)."""
+
+
+def stage_gate(stage: str, label: str) -> None:
+    """Wait at the gate of :data:`STAGE_GATE_ENV` when it names ``stage`` (else return at once)."""
+    import os
+
+    spec = os.environ.get(STAGE_GATE_ENV)
+    if not spec:
+        return
+    gated, sep, directory = spec.partition(":")
+    if not sep or gated != stage:
+        return
+    gate = Path(directory)
+    claimed = gate / "claimed"
+    try:
+        fd = os.open(claimed, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    except FileExistsError:
+        if claimed.read_text() != label:
+            return  # another run of the stage holds the gate
+    else:
+        with os.fdopen(fd, "w") as f:
+            f.write(label)
+    with open(gate / "attempts", "a") as f:
+        f.write(f"{os.getpid()}\n")
+        f.flush()
+        os.fsync(f.fileno())
+    deadline = time.monotonic() + STAGE_GATE_TIMEOUT_S
+    while not (gate / "go").exists():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{STAGE_GATE_ENV}: no {gate / 'go'} after {STAGE_GATE_TIMEOUT_S} s")
+        time.sleep(0.1)
+
+
+HEAVY_STAGES = ("train", "evaluate")
+"""Compute-bound stages that run in a worker process of the flow's own pool (thread runner).
+
+With the thread runner every task run is a thread of the flow process, next to
+Prefect's engine, its API client and event threads and MLflow's logging: two
+trainings in two threads of one process took turns on one GIL (issue 15: 3.8-4.9 k
+samples/s against 9.2-16.4 k in the direct run). In a pool of ``max_workers``
+processes (started once per flow run, warmed while the first stages run) each runs
+on a core of its own; the Prefect task run, its states and retries stay in the flow."""
+STAGE_PROCESSES_ENV = "CSDW_STAGE_PROCESSES"
+"""``0``: run the heavy stages in the task runner's threads too (default ``1``: in processes)."""
+
+_STAGE_POOL: list = []
+"""The flow run's stage process pool while ``pipeline_body`` runs (empty: run inline)."""
+
+
+def stage_pool(config: PipelineConfig):
+    """The process pool for :data:`HEAVY_STAGES` of one flow run, or None.
+
+    None unless the runner is ``thread`` (process and Dask runners already run each
+    task in a worker process) and :data:`STAGE_PROCESSES_ENV` is not ``0``.
+    """
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    if config.runner != "thread" or os.environ.get(STAGE_PROCESSES_ENV, "1") == "0":
+        return None
+    pool = ProcessPoolExecutor(
+        max_workers=config.max_workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=stage_worker.init,
+    )
+    for _ in range(config.max_workers):  # start (and import in) the workers now, in parallel
+        pool.submit(stage_worker.warm)
+    return pool
+
+
 def _stage_task(stage: str, work: str, group: str, params: StageParams, label: str) -> StageResult:
     """One stage run (``label`` names the task run, e.g. ``train cable_insertion csdw seed 0``)."""
+    stage_gate(stage, label)
+    if stage in HEAVY_STAGES and _STAGE_POOL:
+        return _STAGE_POOL[-1].submit(driver.execute, stage, work, group, params).result()
     return driver.execute(stage, work, group, params)
 
 
@@ -313,14 +399,22 @@ def pipeline_body(config: PipelineConfig, tags: dict[str, str] | None = None) ->
     """Every stage for every task of ``config``, tracked in MLflow (``tags`` on every run)."""
     from prefect import get_run_logger
 
-    tracker = Tracker(tags=tags)
-    hooks = MlflowHooks(config, tracker, RunProgress(config, get_run_logger().info))
+    pool = stage_pool(config)
+    if pool is not None:
+        _STAGE_POOL.append(pool)
     try:
-        report = driver.drive(config, PrefectExecutor(), hooks)
-    except BaseException:
-        hooks.finish("FAILED")
-        raise
-    hooks.finish("FINISHED")
+        tracker = Tracker(tags=tags)
+        hooks = MlflowHooks(config, tracker, RunProgress(config, get_run_logger().info))
+        try:
+            report = driver.drive(config, PrefectExecutor(), hooks)
+        except BaseException:
+            hooks.finish("FAILED")
+            raise
+        hooks.finish("FINISHED")
+    finally:
+        if pool is not None:
+            _STAGE_POOL.remove(pool)
+            pool.shutdown(cancel_futures=True)
     return report.model_dump(mode="json") | {
         "pipeline_run_id": hooks.pipeline_run,
         "pipeline_run_url": tracker.run_url(hooks.pipeline_run),

@@ -4,9 +4,11 @@ Issue 15's acceptance: from nothing, start PostgreSQL, SeaweedFS, MLflow, the
 Prefect server and a process-pool worker; run ``prefect deployment run
 csdw/full-pipeline`` on the tiny profile with the Dask task runner; check the
 MLflow runs in Postgres (SQL), the artifacts in the bucket (S3 API) and the flow
-run's state (Prefect API). A second run, at the same time, has a busy Dask worker process killed
-with SIGKILL during training; it must complete (Dask reschedules the lost task,
-which Prefect records as a second RUNNING state) with the same trial outcomes.
+run's state (Prefect API). A second run, at the same time, has the Dask worker process
+that runs its first training task killed with SIGKILL while that task run is RUNNING
+(held at a gate the test controls, so the kill never races the run); it must complete
+(Dask reschedules the lost task, which Prefect records as a second RUNNING state) with
+the same trial outcomes.
 Finally ``make team-down`` must leave no process and no listener behind.
 """
 
@@ -129,7 +131,10 @@ def _config(tmp: Path) -> dict:
     }
 
 
-def _start_run(env: dict, config: dict) -> subprocess.Popen:
+def _start_run(env: dict, config: dict, gate: Path | None = None) -> subprocess.Popen:
+    """``prefect deployment run`` of ``config``; with ``gate``, its first train task run is
+    held there (``CSDW_STAGE_GATE``, passed as a job variable to that flow run only)."""
+    job_env = ["--job-variable", "env=" + json.dumps({"CSDW_STAGE_GATE": f"train:{gate}"})]
     return subprocess.Popen(
         [
             PREFECT,
@@ -138,6 +143,7 @@ def _start_run(env: dict, config: dict) -> subprocess.Popen:
             "csdw/full-pipeline",
             "--param",
             "config=" + json.dumps(config),
+            *(job_env if gate is not None else []),
             "--watch",
             "--watch-timeout",
             "600",
@@ -162,15 +168,15 @@ def _api(env: dict, method: str, path: str, body: dict | None = None):
     return api(env, method, path, body)
 
 
-def _dask_workers(worker_pid: int) -> list[psutil.Process]:
-    """Dask worker processes (spawned by the LocalCluster's nannies) under the Prefect worker."""
+def _dask_workers(flow_pid: int) -> set[int]:
+    """PIDs of the Dask worker processes (spawned by the LocalCluster's nannies) of a flow run."""
     from flows.services import process_tree
 
-    out = []
-    for p in process_tree(worker_pid)[1:]:
+    out = set()
+    for p in process_tree(flow_pid)[1:]:
         try:
             if "spawn_main" in " ".join(p.cmdline()):
-                out.append(p)
+                out.add(p.pid)
         except psutil.Error:
             pass
     return out
@@ -189,13 +195,35 @@ def _flow_run_process(worker_pid: int, flow_run_id: str) -> psutil.Process | Non
     return None
 
 
-def _kill_busy_dask_worker(
-    env: dict, worker_pid: int, proc: subprocess.Popen
-) -> tuple[str, int | None]:
-    """Wait until ``proc``'s flow run has a stage running on the cluster (training or rollouts),
-    then SIGKILL the busy Dask worker process.
+def _attempts(gate: Path) -> list[int]:
+    f = gate / "attempts"
+    return [int(x) for x in f.read_text().split()] if f.exists() else []
 
-    Returns the flow run's id and the killed PID (None if no busy worker was ever seen).
+
+def _wait_for(pred, proc: subprocess.Popen, what: str, timeout: float = 600):
+    """Poll ``pred`` until it returns something truthy; fail if ``proc`` ends first."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        got = pred()
+        if got:
+            return got
+        if proc.poll() is not None:
+            out = proc.stdout.read() if proc.stdout else ""
+            pytest.fail(f"the flow run ended before {what}: {out[-3000:]}")
+        time.sleep(0.2)
+    pytest.fail(f"timed out waiting for {what}")
+
+
+def _kill_at_gate(worker_pid: int, proc: subprocess.Popen, gate: Path) -> tuple[str, int, int]:
+    """Kill the Dask worker process that holds the gated training task run, then release its rerun.
+
+    The flow run's first ``train`` task run waits at the gate (``flows.pipeline.stage_gate``)
+    in the Dask worker process it was given, after Prefect set it RUNNING and before the
+    stage starts; its PID is in ``<gate>/attempts``. We check that PID is one of this flow
+    run's Dask workers, SIGKILL it, wait until Dask has rescheduled the task on a worker
+    (a second PID in ``attempts``), then open the gate. No timing guess anywhere.
+
+    Returns the flow run's id, the killed PID and the PID of the rerun.
     """
     lines: list[str] = []
     while proc.poll() is None:  # the run's id is printed before --watch starts
@@ -204,70 +232,19 @@ def _kill_busy_dask_worker(
         if "UUID:" in line:
             break
     run_id = _flow_run_id("".join(lines))
-    deadline = time.monotonic() + 600
-    client = None
-    try:
-        while proc.poll() is None and time.monotonic() < deadline:
-            flow_proc = _flow_run_process(worker_pid, run_id)
-            if flow_proc is not None and client is None:
-                client = _scheduler_client(flow_proc)
-            if client is None:
-                time.sleep(0.3)
-                continue
-            subflows = _subflow_ids(env, run_id)
-            training = subflows and _api(
-                env,
-                "POST",
-                "/task_runs/filter",
-                {
-                    # any stage running on the cluster: training (seconds) or rollouts (longer)
-                    "task_runs": {"state": {"type": {"any_": ["RUNNING"]}}},
-                    "flow_runs": {"id": {"any_": sorted(subflows)}},
-                },
-            )
-            if training:
-                workers = {p.pid for p in _dask_workers(flow_proc.pid)}
-                busy = _busy_worker_pid(client, workers)
-                if busy is not None:
-                    psutil.Process(busy).kill()
-                    return run_id, busy
-            time.sleep(0.2)
-    finally:
-        if client is not None:
-            client.close()
-    return run_id, None
-
-
-def _scheduler_client(flow_proc: psutil.Process):
-    """A Dask client of ``flow_proc``'s LocalCluster scheduler (one of its listening ports)."""
-    from distributed import Client
-
-    try:
-        ports = {c.laddr.port for c in flow_proc.net_connections("tcp") if c.status == "LISTEN"}
-    except psutil.Error:
-        return None
-    for port in sorted(ports):
-        try:
-            client = Client(f"tcp://127.0.0.1:{port}", timeout=3)
-        except Exception:
-            continue
-        if client.scheduler_info().get("type") == "Scheduler":
-            return client
-        client.close()
-    return None
-
-
-def _busy_worker_pid(client, workers: set[int]) -> int | None:
-    """PID of a Dask worker process that is running a task now."""
-    try:
-        pids = client.run(os.getpid)
-        processing = client.processing()
-    except Exception:
-        return None
-    for addr, keys in processing.items():
-        if keys and pids.get(addr) in workers:
-            return pids[addr]
-    return None
+    first = _wait_for(lambda: _attempts(gate)[:1], proc, "a train task run at the gate")[0]
+    flow_proc = _flow_run_process(worker_pid, run_id)
+    assert flow_proc is not None, "no process of the flow run under the Prefect worker"
+    assert first in _dask_workers(flow_proc.pid), (
+        f"the gated task runs in {first}, not in one of the flow run's Dask workers"
+    )
+    psutil.Process(first).kill()
+    rerun = _wait_for(
+        lambda: _attempts(gate)[1:2], proc, "the killed worker's task rerun at the gate"
+    )[0]
+    assert rerun != first
+    (gate / "go").touch()
+    return run_id, first, rerun
 
 
 def _subflow_ids(env: dict, flow_run_id: str) -> set[str]:
@@ -281,9 +258,8 @@ def _subflow_ids(env: dict, flow_run_id: str) -> set[str]:
     return {s["id"] for s in subs}
 
 
-@pytest.mark.team_chaos
 def test_deployment_runs_on_the_team_stack(stack, tmp_path):
-    """Two runs at once through the pool: one clean, one with a Dask worker killed mid-training."""
+    """Two runs at once through the pool: one clean, one with a Dask worker killed mid-flow."""
     import psycopg
 
     from flows.services import read_pid
@@ -291,16 +267,18 @@ def test_deployment_runs_on_the_team_stack(stack, tmp_path):
 
     env = stack["env"]
     worker_pid = read_pid(stack["state"], "worker")
+    gate = tmp_path / "gate"
+    gate.mkdir()
     t0 = time.monotonic()
     clean = _start_run(env, _config(tmp_path / "clean"))
-    victim_run = _start_run(env, _config(tmp_path / "killed"))
-    killed_id, killed = _kill_busy_dask_worker(env, worker_pid, victim_run)
+    victim_run = _start_run(env, _config(tmp_path / "killed"), gate)
+    killed_id, killed, rerun_pid = _kill_at_gate(worker_pid, victim_run, gate)
     out_clean, _ = clean.communicate(timeout=660)
     out_killed, _ = victim_run.communicate(timeout=660)
     runs_s = time.monotonic() - t0
     assert clean.returncode == 0, out_clean[-3000:]
-    assert killed is not None, "no busy Dask worker was seen mid-flow: " + out_killed[-2000:]
     assert victim_run.returncode == 0, out_killed[-3000:]
+    assert not psutil.pid_exists(killed) or not _not_zombie(killed)
 
     # Both flow runs completed (the Prefect API says so, not only the CLI).
     clean_id = _flow_run_id(out_clean)
@@ -344,7 +322,8 @@ def test_deployment_runs_on_the_team_stack(stack, tmp_path):
     pd.testing.assert_frame_equal(a.drop(columns="wall_s"), b.drop(columns="wall_s"))
     print(
         f"startup {stack['startup_s']:.1f} s, both runs {runs_s:.1f} s "
-        f"(killed busy Dask worker {killed}; task runs run twice: {reran})"
+        f"(killed Dask worker {killed} at the gate, rerun in {rerun_pid}; "
+        f"task runs run twice: {reran})"
     )
 
 
