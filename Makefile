@@ -60,8 +60,9 @@ run: $(STAMP)  ## the main job: the whole pipeline on a small simulated profile,
 serve: $(STAMP)  ## start Prefect + MLflow servers on 127.0.0.1 and serve csdw/full-pipeline
 	$(BIN)/python -m flows.services up --state .state/serve
 
-down:  ## stop what `make serve` started
+down:  ## stop what `make serve` started, and the local Prefect API of `flows.run --api local`
 	$(BIN)/python -m flows.services down --state .state/serve
+	$(BIN)/python -m flows.services api-down
 
 team-up: $(STAMP)  ## the team stack without Docker: Postgres, SeaweedFS S3, MLflow, Prefect server + worker (TEAM_STATE=.state/team)
 	$(BIN)/python -m flows.team up --state $(TEAM_STATE)

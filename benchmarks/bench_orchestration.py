@@ -1,95 +1,364 @@
 """Orchestration overhead: the pipeline through the Prefect flow + MLflow vs the same stages direct.
 
-Both runs start from empty work directories in fresh Python processes (same
-import costs), on the same profile: the baseline calls
-:func:`csdw_core.pipeline.driver.run_direct` (no Prefect, no MLflow); the measured run
-calls flow ``csdw`` with an ephemeral Prefect API and a sqlite MLflow store.
-Both execute the same stage sequence (:func:`csdw_core.pipeline.driver.drive`), so the
-ratio is what Prefect's task runs, the temporary API and MLflow logging cost.
-The two runs must also produce identical trial outcomes.
+Each run starts from empty work directories in a fresh Python process, on the
+same profile and with the same torch threads (``CSDW_TORCH_THREADS`` set to
+:func:`csdw_core.threads.resolve_threads` for every process, stage workers
+included). ``direct`` calls :func:`csdw_core.pipeline.driver.run_direct` (no
+Prefect, no MLflow); ``flow`` calls flow ``csdw`` against a local Prefect server
+in its own process, started once before the runs and reused
+(:func:`flows.services.local_api`), with a fresh sqlite MLflow store;
+``flow-before`` runs the flow code of another checkout (``--before-code DIR``,
+e.g. ``git archive main``) the way it ran there (ephemeral Prefect API). All
+execute the same stage sequence (:func:`csdw_core.pipeline.driver.drive`); the
+flow runs must produce the direct run's trial outcomes.
 
-    .venv/bin/python -m benchmarks orchestration            # profile small
+Every run is instrumented from inside (the child process wraps the executor, the
+MLflow hooks and tracker methods, and Prefect's ephemeral server start), so the
+output breaks the wall time down: interpreter and imports, Prefect API start,
+flow start-up, stage bodies per stage (the stages' own ``seconds``), task-run
+overhead (executor wall minus stage bodies; negative when parallel maps win),
+MLflow by kind (store creation + pipeline run, runs, params, metrics, artifact
+copies, model logging, registry) and the rest.
+
+    .venv/bin/python -m benchmarks orchestration            # profile small: direct, flow
     .venv/bin/python -m benchmarks orchestration --quick    # profile tiny
+    .venv/bin/python -m benchmarks.bench_orchestration --profile small \\
+        --variants direct,flow,flow-before --before-code /tmp/csdw-main
 """
 
 from __future__ import annotations
 
+import argparse
+import functools
 import json
 import os
 import subprocess
 import sys
 import tempfile
 import time
+from collections import defaultdict
 from pathlib import Path
 
-import pandas as pd
-
 REPO = Path(__file__).resolve().parents[1]
-
-_SCRIPT = r"""
-import json, sys, time
-from csdw_core.pipeline import PipelineConfig
-cfg = PipelineConfig(**json.loads(sys.argv[2]))
-t = time.perf_counter()
-if sys.argv[1] == "direct":
-    from csdw_core.pipeline.driver import run_direct
-    run_direct(cfg)
-else:
-    from flows.pipeline import full_pipeline
-    full_pipeline(cfg)
-print(json.dumps({"seconds": time.perf_counter() - t}))
-"""
+TARGET = 1.10
 
 
-def _run(mode: str, profile: str, root: Path) -> float:
+# ---------------------------------------------------------------- child side
+def _timed(owner, name: str, key: str, timings: dict, counts: dict) -> None:
+    fn = getattr(owner, name)
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            timings[key] += time.perf_counter() - t0
+            counts[key] += 1
+
+    setattr(owner, name, wrapper)
+
+
+def _wrap_executor(cls, timings: dict, bodies: dict, tasks: dict) -> None:
+    run, mapped = cls.run, cls.map
+
+    def _record(stage: str, t0: float, results: list) -> None:
+        timings["executor calls (wall)"] += time.perf_counter() - t0
+        bodies[stage] += sum(float(r.seconds) for r in results)
+        tasks[stage] += len(results)
+
+    def run_w(self, stage, work, group, params):
+        t0 = time.perf_counter()
+        result = run(self, stage, work, group, params)
+        _record(stage, t0, [result])
+        return result
+
+    def map_w(self, stage, work, group, params):
+        t0 = time.perf_counter()
+        results = mapped(self, stage, work, group, params)
+        _record(stage, t0, list(results))
+        return results
+
+    cls.run, cls.map = run_w, map_w
+
+
+TRACKER_KINDS = {
+    "start_run": "mlflow: runs (create)",
+    "end_run": "mlflow: runs (end)",
+    "run_url": "mlflow: runs (read)",
+    "log_params": "mlflow: params",
+    "log_metrics": "mlflow: metrics",
+    "log_metric_history": "mlflow: metrics",
+    "log_artifact": "mlflow: artifact copies",
+    "log_dataset": "mlflow: datasets",
+}
+HOOKS = (
+    "task_started",
+    "stage_done",
+    "policy_done",
+    "offline_done",
+    "task_done",
+    "report_done",
+    "run_links",
+)
+"""The hooks the driver calls (``finish`` comes after the driver, in the flow)."""
+
+
+def child(mode: str, cfg_json: str, out: Path) -> None:
+    """One instrumented run (in a fresh process): write its timings to ``out``."""
+    import atexit
+
+    t_script = time.perf_counter()
+    clock = {"start": time.time()}
+
+    def exit_mark() -> None:  # registered first, so it runs after every other atexit handler
+        clock["atexit_done"] = time.time()
+        out.with_suffix(".clock.json").write_text(json.dumps(clock))
+
+    atexit.register(exit_mark)
+    timings: dict[str, float] = defaultdict(float)
+    counts: dict[str, int] = defaultdict(int)
+    bodies: dict[str, float] = defaultdict(float)
+    tasks: dict[str, int] = defaultdict(int)
+    t0 = time.perf_counter()
+    import torch
+
+    from csdw_core.threads import resolve_threads
+
+    threads = resolve_threads()
+    torch.set_num_threads(threads)
+    from csdw_core.pipeline import PipelineConfig, driver
+
+    timings["imports: torch + stages"] = time.perf_counter() - t0
+    cfg = PipelineConfig(**json.loads(cfg_json))
+    marks: dict[str, float] = {}
+    drive = driver.drive
+
+    def drive_w(*args, **kwargs):
+        marks["drive_in"] = time.perf_counter()
+        try:
+            return drive(*args, **kwargs)
+        finally:
+            marks["drive_out"] = time.perf_counter()
+
+    driver.drive = drive_w
+    if mode == "direct":
+        _wrap_executor(driver.InlineExecutor, timings, bodies, tasks)
+        marks["call"] = time.perf_counter()
+        driver.run_direct(cfg)
+    else:
+        t0 = time.perf_counter()
+        import prefect.server.api.server as server
+
+        import flows.pipeline as fp
+        import flows.tracking as ft
+
+        timings["imports: prefect + mlflow + flows"] = time.perf_counter() - t0
+        _wrap_executor(fp.PrefectExecutor, timings, bodies, tasks)
+        _timed(
+            server.SubprocessASGIServer, "start", "prefect: ephemeral API start", timings, counts
+        )
+        _timed(fp.MlflowHooks, "__init__", "mlflow: store + pipeline run", timings, counts)
+        background = getattr(fp, "BackgroundHooks", None)
+        inner = "mlflow hooks, background thread" if background else "mlflow hooks in drive"
+        for name in HOOKS:
+            _timed(fp.MlflowHooks, name, inner, timings, counts)
+            if background is not None:
+                _timed(background, name, "mlflow hooks in drive", timings, counts)
+        for name, kind in TRACKER_KINDS.items():
+            _timed(ft.Tracker, name, kind, timings, counts)
+        for name in ("log_policy_model", "register_best"):
+            key = "mlflow: model logging" if name == "log_policy_model" else "mlflow: registry"
+            _timed(fp, name, key, timings, counts)
+        marks["call"] = time.perf_counter()
+        fp.full_pipeline(cfg)
+    marks["end"] = time.perf_counter()
+    clock["end"] = time.time()
+    record = {
+        "mode": mode,
+        "torch_threads": threads,
+        "script_s": marks["end"] - t_script,
+        "call_to_drive_s": marks["drive_in"] - marks["call"],
+        "drive_s": marks["drive_out"] - marks["drive_in"],
+        "after_drive_s": marks["end"] - marks["drive_out"],
+        "timings_s": dict(timings),
+        "counts": dict(counts),
+        "stage_bodies_s": dict(bodies),
+        "task_runs": dict(tasks),
+    }
+    out.write_text(json.dumps(record, indent=2))
+
+
+# --------------------------------------------------------------- parent side
+def _run(variant: str, profile: str, root: Path, api_env: dict, before_code: Path | None) -> dict:
+    mode = "direct" if variant == "direct" else "flow"
+    d = root / variant
+    (d / "mlruns").mkdir(parents=True, exist_ok=True)
     cfg = {
         "profile": profile,
-        "work_dir": str(root / mode / "work"),
-        "report_dir": str(root / mode / "report"),
+        "work_dir": str(d / "work"),
+        "report_dir": str(d / "report"),
         "evaluation": {"videos": 0},
     }
     env = dict(
         os.environ,
-        PREFECT_HOME=str(root / mode / "prefect"),
-        MLFLOW_TRACKING_URI=f"sqlite:///{root / mode / 'mlruns' / 'mlflow.db'}",
+        PREFECT_HOME=str(d / "prefect"),
+        MLFLOW_TRACKING_URI=f"sqlite:///{d / 'mlruns' / 'mlflow.db'}",
+        MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR="false",
         PREFECT_SERVER_ANALYTICS_ENABLED="false",
         PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS="120",
     )
-    (root / mode / "mlruns").mkdir(parents=True, exist_ok=True)
+    for k in ("PREFECT_API_URL", "PREFECT_API_AUTH_STRING"):
+        env.pop(k, None)
+    if variant == "flow":
+        env.update(api_env)
+    if variant == "flow-before":
+        if before_code is None:
+            raise SystemExit("variant flow-before needs --before-code DIR")
+        env["PYTHONPATH"] = str(before_code)
+    out = d / "timings.json"
     start = time.perf_counter()
+    started = time.time()
     proc = subprocess.run(
-        [sys.executable, "-c", _SCRIPT, mode, json.dumps(cfg)],
-        cwd=REPO,
+        [sys.executable, str(Path(__file__).resolve()), "--child", mode, json.dumps(cfg), str(out)],
+        cwd=before_code if variant == "flow-before" else REPO,
         env=env,
         capture_output=True,
         text=True,
     )
     wall = time.perf_counter() - start
+    ended = time.time()
     if proc.returncode != 0:
-        raise RuntimeError(f"{mode} run failed:\n{proc.stderr[-4000:]}")
-    return wall
+        raise RuntimeError(f"{variant} run failed:\n{proc.stderr[-4000:]}")
+    rec = json.loads(out.read_text())
+    rec["wall_s"] = wall
+    clock = json.loads(out.with_suffix(".clock.json").read_text())
+    rec["exit_s"] = {
+        "interpreter start": clock["start"] - started,
+        "atexit handlers (Prefect, MLflow drains)": clock["atexit_done"] - clock["end"],
+        "interpreter teardown": ended - clock["atexit_done"],
+    }
+    rec["load_avg_1m_after"] = os.getloadavg()[0]
+    return rec
+
+
+def breakdown(rec: dict) -> dict[str, float]:
+    """Where one run's wall time went (seconds; the parts add up to ``wall_s``)."""
+    t = rec["timings_s"]
+    bodies = sum(rec["stage_bodies_s"].values())
+    imports = sum(v for k, v in t.items() if k.startswith("imports"))
+    hooks_init = t.get("mlflow: store + pipeline run", 0.0)
+    api = t.get("prefect: ephemeral API start", 0.0)
+    hooks = t.get("mlflow hooks in drive", 0.0)
+    execw = t.get("executor calls (wall)", 0.0)
+    mlflow_parts = {
+        k: round(v, 2)
+        for k, v in sorted(t.items())
+        if k.startswith("mlflow: ") and k != "mlflow: store + pipeline run" and "hooks" not in k
+    }
+    out = {
+        **rec["exit_s"],
+        "imports": imports,
+        "prefect: ephemeral API start": api,
+        "flow start-up (flow runs, task runner, stage pool)": rec["call_to_drive_s"]
+        - api
+        - hooks_init,
+        "mlflow: store + pipeline run": hooks_init,
+        "stage bodies": bodies,
+        "task runs: executor wall minus stage bodies": execw - bodies,
+        "mlflow hooks in drive (blocking the driver)": hooks,
+        "drive, other (report stage, reads)": rec["drive_s"] - execw - hooks,
+        "after drive (artifacts, flow end, API stop)": rec["after_drive_s"],
+        "script, other (config)": rec["script_s"]
+        - imports
+        - rec["call_to_drive_s"]
+        - rec["drive_s"]
+        - rec["after_drive_s"],
+    }
+    out = {k: round(v, 2) for k, v in out.items()}
+    if "mlflow hooks, background thread" in t:
+        out["not in the sum: mlflow hooks on the background thread (overlap the stages)"] = round(
+            t["mlflow hooks, background thread"], 2
+        )
+    out["not in the sum: mlflow by kind (inside the hooks)"] = mlflow_parts
+    return out
+
+
+def _same_outcomes(root: Path, a: str, b: str) -> bool:
+    import pandas as pd
+
+    x = pd.read_parquet(root / a / "report" / "trials.parquet")
+    y = pd.read_parquet(root / b / "report" / "trials.parquet")
+    return x.drop(columns=["wall_s"], errors="ignore").equals(
+        y.drop(columns=["wall_s"], errors="ignore")
+    )
+
+
+def measure(
+    profile: str, variants: list[str], before_code: Path | None = None, keep: Path | None = None
+) -> dict:
+    from csdw_core.threads import THREADS_ENV, resolve_threads
+    from flows.services import local_api, local_api_down
+
+    os.environ[THREADS_ENV] = str(resolve_threads())  # every process the same torch threads
+    with tempfile.TemporaryDirectory(prefix="csdw-bench-orch-") as tmp:
+        root = keep or Path(tmp)
+        api_state = root / "prefect-api"
+        api_env: dict = {}
+        server_s = None
+        load_before = os.getloadavg()
+        try:
+            if "flow" in variants:
+                t0 = time.perf_counter()
+                api_env = local_api(api_state, timeout=180)
+                server_s = round(time.perf_counter() - t0, 1)
+            runs = {v: _run(v, profile, root, api_env, before_code) for v in variants}
+        finally:
+            local_api_down(api_state)
+        result: dict = {
+            "profile": profile,
+            "torch_threads": os.environ[THREADS_ENV],
+            "load_avg_before": [round(x, 2) for x in load_before],
+            "load_avg_after": [round(x, 2) for x in os.getloadavg()],
+            "wall_s": {v: round(r["wall_s"], 1) for v, r in runs.items()},
+            "target": f"< {TARGET}",
+        }
+        if server_s is not None:
+            result["local prefect server start (once, reused; not in flow wall)"] = server_s
+        if "direct" in runs:
+            base = runs["direct"]["wall_s"]
+            for v in runs:
+                if v == "direct":
+                    continue
+                result[f"ratio {v} / direct"] = round(runs[v]["wall_s"] / base, 3)
+                result[f"identical trial outcomes {v}"] = _same_outcomes(root, "direct", v)
+            if server_s is not None and "flow" in runs:
+                result["ratio flow / direct, server start included"] = round(
+                    (runs["flow"]["wall_s"] + server_s) / base, 3
+                )
+        result["breakdown_s"] = {v: breakdown(r) for v, r in runs.items()}
+        result["stage_bodies_s"] = {
+            v: {k: round(x, 1) for k, x in sorted(r["stage_bodies_s"].items())}
+            for v, r in runs.items()
+        }
+        result["task_runs"] = {v: sum(r["task_runs"].values()) for v, r in runs.items()}
+    return result
 
 
 def main(quick: bool = False) -> dict:
-    profile = "tiny" if quick else "small"
-    with tempfile.TemporaryDirectory(prefix="csdw-bench-orch-") as tmp:
-        root = Path(tmp)
-        direct = _run("direct", profile, root)
-        flow = _run("flow", profile, root)
-        a = pd.read_parquet(root / "direct" / "report" / "trials.parquet")
-        b = pd.read_parquet(root / "flow" / "report" / "trials.parquet")
-        same = a.drop(columns=["wall_s"], errors="ignore").equals(
-            b.drop(columns=["wall_s"], errors="ignore")
-        )
-    return {
-        "profile": profile,
-        "direct_wall_s": round(direct, 1),
-        "flow_wall_s": round(flow, 1),
-        "ratio_flow_over_direct": round(flow / direct, 3),
-        "target": "< 1.10",
-        "identical_trial_outcomes": bool(same),
-    }
+    return measure("tiny" if quick else "small", ["direct", "flow"])
 
 
 if __name__ == "__main__":
-    print(json.dumps(main(quick="--quick" in sys.argv), indent=2))
+    if len(sys.argv) > 1 and sys.argv[1] == "--child":
+        # csdw_core and flows: from PYTHONPATH (flow-before) or the editable install
+        child(sys.argv[2], sys.argv[3], Path(sys.argv[4]))
+        sys.exit(0)
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--profile", default="small")
+    parser.add_argument("--variants", default="direct,flow")
+    parser.add_argument("--before-code", type=Path, help="checkout whose flows/ is 'before'")
+    parser.add_argument("--keep", type=Path, help="keep the runs' directories here")
+    args = parser.parse_args()
+    res = measure(args.profile, args.variants.split(","), args.before_code, args.keep)
+    print(json.dumps(res, indent=2))

@@ -193,6 +193,27 @@ class PrefectExecutor:
         return [f.result() for f in futures]
 
 
+RESUME_STATE = "checkpoints"
+"""The training run directory's resumable state (model + AdamW moments of the kept steps)."""
+
+
+def log_checkpoint(tracker: Tracker, run: str, run_dir: Path) -> None:
+    """A training run's directory as artifact ``checkpoint/``, its resume state by reference.
+
+    The final policy (``policy/``: config, safetensors, stats), losses, configs and
+    plot are copied; :data:`RESUME_STATE` (three times the policy's size per kept
+    step, read only by a resume in the same work directory) is not: tag
+    ``csdw.train_dir`` names the directory that holds it.
+    """
+    for entry in sorted(run_dir.iterdir()):
+        if entry.name == RESUME_STATE or entry.name.startswith("."):
+            continue
+        tracker.log_artifact(
+            run, entry, f"checkpoint/{entry.name}" if entry.is_dir() else "checkpoint"
+        )
+    tracker.client.set_tag(run, "csdw.train_dir", str(run_dir))
+
+
 class MlflowHooks:
     """Logs the pipeline to MLflow as DESIGN.md section 6 lays it out.
 
@@ -313,7 +334,7 @@ class MlflowHooks:
             task=task_name,
             setting=setting,
         )
-        t.log_artifact(run, trained.run_dir, "checkpoint")
+        log_checkpoint(t, run, Path(trained.run_dir))
         offline = self.offline.pop((task_name, setting, seed), None)
         if offline is not None:
             t.log_metrics(run, {f"offline/{k}": v for k, v in offline.metrics().items()})
@@ -379,6 +400,75 @@ class MlflowHooks:
         self.tracker.end_run(self.pipeline_run, status)
 
 
+class BackgroundHooks:
+    """:class:`MlflowHooks`' calls on one background thread, in call order.
+
+    The driver hands a finished stage's results over and submits the next stage at once
+    instead of waiting for MLflow (runs, params, metrics, artifact copies, the policy
+    model): the logging overlaps the stages, which run in task-runner threads or worker
+    processes. ``run_links``, ``report_done`` and ``finish`` wait for everything before
+    them; an exception of a logging call is raised by the next call.
+    """
+
+    def __init__(self, hooks: MlflowHooks) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.hooks = hooks
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="csdw-mlflow")
+        self._pending: list = []
+
+    def _raise_failed(self) -> None:
+        done = [f for f in self._pending if f.done()]
+        self._pending = [f for f in self._pending if not f.done()]
+        for f in done:
+            f.result()
+
+    def _submit(self, name: str, *args) -> None:
+        self._raise_failed()
+        self._pending.append(self._pool.submit(getattr(self.hooks, name), *args))
+
+    def drain(self) -> None:
+        """Wait for every submitted call; raise the first one's exception."""
+        pending, self._pending = self._pending, []
+        for f in pending:
+            f.result()
+
+    def task_started(self, task_name: str) -> None:
+        self._submit("task_started", task_name)
+
+    def stage_done(self, task_name, stage, result, params) -> None:
+        self._submit("stage_done", task_name, stage, result, params)
+
+    def policy_done(self, task_name, setting, seed, trained, summary, evals) -> None:
+        self._submit("policy_done", task_name, setting, seed, trained, summary, evals)
+
+    def offline_done(self, task_name, setting, seed, result) -> None:
+        self._submit("offline_done", task_name, setting, seed, result)
+
+    def task_done(self, task_name: str) -> None:
+        self._submit("task_done", task_name)
+
+    def run_links(self) -> dict[str, str]:
+        self.drain()
+        return self.hooks.run_links()
+
+    def report_done(self, report) -> None:
+        self.drain()
+        self.hooks.report_done(report)
+
+    def finish(self, status: str) -> None:
+        """Wait for the logging (its errors ignored when the run failed anyway), end the runs."""
+        try:
+            self.drain()
+        except Exception:
+            if status == "FINISHED":
+                self.hooks.finish("FAILED")
+                self._pool.shutdown()
+                raise
+        self.hooks.finish(status)
+        self._pool.shutdown()
+
+
 def _flow_run_tags() -> dict[str, str]:
     """The git commit and the current (top) Prefect flow run: id and UI link."""
     from prefect.runtime import flow_run
@@ -404,7 +494,9 @@ def pipeline_body(config: PipelineConfig, tags: dict[str, str] | None = None) ->
         _STAGE_POOL.append(pool)
     try:
         tracker = Tracker(tags=tags)
-        hooks = MlflowHooks(config, tracker, RunProgress(config, get_run_logger().info))
+        hooks = BackgroundHooks(
+            MlflowHooks(config, tracker, RunProgress(config, get_run_logger().info))
+        )
         try:
             report = driver.drive(config, PrefectExecutor(), hooks)
         except BaseException:
@@ -416,8 +508,8 @@ def pipeline_body(config: PipelineConfig, tags: dict[str, str] | None = None) ->
             _STAGE_POOL.remove(pool)
             pool.shutdown(cancel_futures=True)
     return report.model_dump(mode="json") | {
-        "pipeline_run_id": hooks.pipeline_run,
-        "pipeline_run_url": tracker.run_url(hooks.pipeline_run),
+        "pipeline_run_id": hooks.hooks.pipeline_run,
+        "pipeline_run_url": tracker.run_url(hooks.hooks.pipeline_run),
         "tracking_uri": tracker.tracking_uri,
     }
 

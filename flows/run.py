@@ -1,6 +1,7 @@
 """Run the pipeline flow once, in this process (``make run``, ``make reproduce-table1``).
 
-With no ``PREFECT_API_URL`` Prefect starts a temporary local API for the run; with
+With no ``PREFECT_API_URL`` Prefect starts a temporary local API for the run
+(``--api local``: a local server in its own process, started once and reused); with
 no ``MLFLOW_TRACKING_URI`` MLflow writes ``mlruns/mlflow.db`` and ``mlruns/artifacts``.
 
     python -m flows.run --profile small
@@ -127,6 +128,14 @@ def main(argv: list[str] | None = None) -> int:
         metavar="KEY=VALUE",
         help="override a config field (dotted key, JSON value), repeatable",
     )
+    parser.add_argument(
+        "--api",
+        choices=["ephemeral", "local"],
+        default="ephemeral",
+        help="with no PREFECT_API_URL: Prefect's temporary API for this run (ephemeral), or a "
+        "local server in its own process started once and reused by later runs (local; "
+        "stop it with `python -m flows.services api-down` or `make down`)",
+    )
     args = parser.parse_args(argv)
 
     overrides: dict = {} if args.profile is None else {"profile": args.profile}
@@ -146,6 +155,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error ({type(exc).__name__}): {exc}", file=sys.stderr)
         return exc.exit_code
 
+    local_api_url = None
+    if args.api == "local" and not os.environ.get("PREFECT_API_URL"):
+        from flows.services import ServiceError, local_api
+
+        try:
+            os.environ.update(local_api())
+        except ServiceError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return exc.exit_code
+        local_api_url = os.environ["PREFECT_API_URL"]
     log = _prefect_logs_to_file(Path(".state/logs") / time.strftime("run-%Y%m%d-%H%M%S.log"))
     os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
     result = _run_with_progress(config)
@@ -160,6 +179,11 @@ def main(argv: list[str] | None = None) -> int:
             "BENCHMARKS.md, 'Table 1 in simulation')."
         )
     print(f"Prefect log: {log}")
+    if local_api_url:
+        print(
+            f"Prefect API (kept for the next run): {local_api_url.removesuffix('/api')}   "
+            "stop: python -m flows.services api-down"
+        )
     print(f"MLflow pipeline run: {result['pipeline_run_url']}")
     uri = result["tracking_uri"]
     if uri.startswith("sqlite:"):

@@ -292,6 +292,68 @@ def stop(state: Path, name: str, sig: int = signal.SIGTERM, timeout: float = 30.
     return True
 
 
+# ------------------------------------------------------------ local Prefect API
+LOCAL_API_STATE = Path(".state/prefect-api")
+"""State directory of the local Prefect API of :func:`local_api` (PID, port, secret, DB)."""
+
+
+def local_api(state: Path = LOCAL_API_STATE, timeout: float = 120.0) -> dict[str, str]:
+    """A Prefect server in a process of its own for local flow runs, started once and reused.
+
+    Prefect's ephemeral API starts (and migrates a fresh database) on every run, about
+    15-20 s on a 2-core machine. This one is ``prefect server start`` on a random
+    127.0.0.1 port with basic auth (secret in ``<state>/secrets.json``, 0600) and a
+    sqlite database in ``<state>/home``; a later call finds it by its PID file and
+    port and reuses it when it still answers. Stop it with :func:`local_api_down`
+    (``python -m flows.services api-down``).
+
+    Returns:
+        The client settings: ``PREFECT_API_URL``, ``PREFECT_API_AUTH_STRING``.
+    """
+    state = state.resolve()
+    state.mkdir(parents=True, exist_ok=True)
+    os.chmod(state, 0o700)
+    creds = load_or_create_secrets(state / "secrets.json", ["prefect_api_password"])
+    auth = f"{AUTH_USER}:{creds['prefect_api_password']}"
+    port_file = state / "port"
+    pid = read_pid(state, "prefect")
+    if pid is not None:
+        try:
+            port = int(port_file.read_text())
+            if port in listening_ports(pid) and http_ok(f"http://{HOST}:{port}/api/ready"):
+                return _local_api_env(port, auth)
+        except (OSError, ValueError):
+            pass
+        stop(state, "prefect")  # ours but not answering: start afresh
+    port = free_port()
+    env = dict(
+        os.environ,
+        **prefect_server_env(port, auth),
+        PREFECT_HOME=str(state / "home"),
+        PYTHONUNBUFFERED="1",
+    )
+    port_file.write_text(str(port))
+    spawn(
+        state,
+        "prefect",
+        [bin_path("prefect"), "server", "start", "--host", HOST, "--port", str(port)],
+        env,
+    )
+    wait_until(
+        lambda: http_ok(f"http://{HOST}:{port}/api/ready"), timeout, "prefect", state, "/api/ready"
+    )
+    return _local_api_env(port, auth)
+
+
+def _local_api_env(port: int, auth: str) -> dict[str, str]:
+    return {"PREFECT_API_URL": f"http://{HOST}:{port}/api", "PREFECT_API_AUTH_STRING": auth}
+
+
+def local_api_down(state: Path = LOCAL_API_STATE, timeout: float = 30.0) -> bool:
+    """Stop the server of :func:`local_api` (True if it was running)."""
+    return stop(state.resolve(), "prefect", timeout=timeout)
+
+
 # ------------------------------------------------------------------ make serve
 NAMES = ("deployment", "mlflow", "prefect")
 """Processes of ``make serve``, in stopping order."""
@@ -398,7 +460,7 @@ def status(state: Path) -> dict[str, int | None]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m flows.services", description=__doc__)
-    parser.add_argument("action", choices=["up", "down", "status"])
+    parser.add_argument("action", choices=["up", "down", "status", "api-down"])
     parser.add_argument("--state", type=Path, default=Path(".state/serve"))
     parser.add_argument("--prefect-port", type=int, default=4200)
     parser.add_argument("--mlflow-port", type=int, default=5000)
@@ -414,6 +476,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"  source {args.state}/env.sh && prefect deployment run csdw/full-pipeline --watch"
             )
             print(f"Logs and PIDs: {args.state}/   Stop with: make down")
+        elif args.action == "api-down":
+            print("local Prefect API " + ("stopped" if local_api_down() else "was not running"))
         elif args.action == "down":
             stopped = down(args.state)
             print("stopped: " + (", ".join(stopped) if stopped else "nothing was running"))

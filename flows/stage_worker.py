@@ -2,7 +2,7 @@
 
 :func:`flows.pipeline.stage_pool` starts these processes with ``spawn``; each
 unpickles only this module and :mod:`csdw_core.pipeline.driver`, so a worker is
-ready after torch and the stages are imported (about 2-3 s), not after Prefect's.
+ready after torch, the trainer and the simulator are imported, not after Prefect's.
 """
 
 from __future__ import annotations
@@ -17,7 +17,13 @@ def init() -> None:
     from csdw_core.threads import resolve_threads
 
     torch.set_num_threads(resolve_threads())
-    import csdw_core.pipeline.driver  # noqa: F401  (the stages' imports, before the first task)
+    # What the heavy stages import lazily, now (while the flow simulates and ingests) rather
+    # than inside the first training's or rollout's timed body; MUJOCO_GL as evaluate sets it.
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import csdw_core.evaluate
+    import csdw_core.pipeline.driver
+    import csdw_core.policy.trainer
+    import csdw_core.sim  # noqa: F401
 
 
 def warm() -> int:

@@ -1,0 +1,187 @@
+"""Distributed work on existing engines: Dask vs threads for scoring, gloo data parallelism.
+
+* **Scoring 200 episodes** (``--quick``: 40): the ``score`` stage mapped over the
+  episodes in chunks of 10, as the pipeline maps it
+  (:class:`flows.pipeline.PrefectExecutor`), once on Prefect's thread runner
+  (``max_workers=2``) and once on prefect-dask's ``DaskTaskRunner`` with a
+  ``distributed.LocalCluster`` of 2 worker processes of 1 thread
+  (:func:`flows.pipeline.make_task_runner`, ``runner: dask``). Both against one local
+  Prefect server in its own process (:func:`flows.services.local_api`), fresh work
+  directories each time, interleaved repetitions in this run. Reported: the map's
+  wall (median) and the whole flow's (the Dask cluster's start included), their
+  ratio Dask / threads, and that both score every frame identically.
+* **Gloo data-parallel training on CPU** (:mod:`csdw_core.policy.distributed`): the
+  default policy (H=20, 3x256 MLP) on a synthetic 14-joint dataset, global batch 64,
+  CSDW setting: two gloo processes of 1 torch thread each (32 rows per rank) against
+  one process of the same code with 1 thread and with 2 threads; global samples/s
+  over the steps (process start and rendezvous excluded), interleaved repetitions.
+
+    .venv/bin/python -m benchmarks distributed [--quick]
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+_TESTS = Path(__file__).resolve().parents[1] / "tests"
+if str(_TESTS) not in sys.path:
+    sys.path.insert(0, str(_TESTS))
+
+CHUNK = 10
+"""Episodes per score task run (the small and quick profiles' ``chunk_episodes``)."""
+
+
+# ------------------------------------------------------------------ scoring
+def _dataset(root: Path, episodes: int) -> tuple[Path, Path, object]:
+    """A tracking dataset (900 frames x 6 channels per episode) and its calibration."""
+    from lerobot_builders import make_lerobot_dataset, tracking_episode
+
+    from csdw_core.config import CsdwConfig
+    from csdw_core.pipeline.stages import calibrate
+
+    ds = make_lerobot_dataset(
+        root / "ds", [tracking_episode(900, 6, seed=s) for s in range(episodes)], fps=30
+    )
+    scoring = CsdwConfig()
+    out = root / "calib"
+    out.mkdir()
+    cal = calibrate.run(calibrate.Params(dataset=ds, scoring=scoring), out)
+    return ds, Path(cal.calibration), scoring
+
+
+def _score_once(runner: str, work: Path, params: list) -> tuple[float, float, list[Path]]:
+    """(map wall s, flow wall s, score files) of one mapped scoring flow on ``runner``."""
+    from prefect import flow
+
+    from csdw_core.pipeline import PipelineConfig
+    from flows.pipeline import PrefectExecutor, make_task_runner
+
+    cfg = PipelineConfig(profile="tiny", runner=runner, max_workers=2)
+
+    @flow(name=f"bench-score-{runner}", task_runner=make_task_runner(cfg))
+    def mapped() -> tuple[float, list[str]]:
+        t0 = time.perf_counter()
+        results = PrefectExecutor().map("score", str(work), "bench", params)
+        return time.perf_counter() - t0, [str(r.scores) for r in results]
+
+    t0 = time.perf_counter()
+    map_s, files = mapped()
+    return map_s, time.perf_counter() - t0, [Path(f) for f in files]
+
+
+def scoring(episodes: int, reps: int) -> dict:
+    import pandas as pd
+
+    from csdw_core.pipeline.stages import score
+    from flows.services import local_api, local_api_down
+
+    with tempfile.TemporaryDirectory(prefix="csdw-bench-dist-") as tmp:
+        root = Path(tmp)
+        ds, cal, scoring_cfg = _dataset(root, episodes)
+        params = [
+            score.Params(
+                dataset=ds,
+                calibration=cal,
+                scoring=scoring_cfg,
+                episodes=tuple(range(i, i + CHUNK)),
+            )
+            for i in range(0, episodes, CHUNK)
+        ]
+        api_state = root / "prefect-api"
+        saved = {k: os.environ.get(k) for k in ("PREFECT_API_URL", "PREFECT_API_AUTH_STRING")}
+        try:
+            os.environ.update(local_api(api_state, timeout=180))
+            walls: dict[str, dict[str, list[float]]] = {
+                r: {"map": [], "flow": []} for r in ("thread", "dask")
+            }
+            frames: dict[str, pd.DataFrame] = {}
+            for rep in range(reps):
+                for runner in ("thread", "dask"):
+                    map_s, flow_s, files = _score_once(runner, root / f"{runner}-{rep}", params)
+                    walls[runner]["map"].append(map_s)
+                    walls[runner]["flow"].append(flow_s)
+                    frames[runner] = pd.concat(
+                        [pd.read_parquet(f) for f in files], ignore_index=True
+                    )
+        finally:
+            local_api_down(api_state)
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+    med = {r: {k: statistics.median(v) for k, v in w.items()} for r, w in walls.items()}
+    return {
+        "episodes": episodes,
+        "task_runs": len(params),
+        "repetitions": reps,
+        "thread_map_s": round(med["thread"]["map"], 2),
+        "dask_map_s": round(med["dask"]["map"], 2),
+        "ratio_dask_over_thread_map": round(med["dask"]["map"] / med["thread"]["map"], 3),
+        "thread_flow_s": round(med["thread"]["flow"], 2),
+        "dask_flow_s (cluster start included)": round(med["dask"]["flow"], 2),
+        "ratio_dask_over_thread_flow": round(med["dask"]["flow"] / med["thread"]["flow"], 3),
+        "all_s": {r: {k: [round(x, 2) for x in v] for k, v in w.items()} for r, w in walls.items()},
+        "identical_scores": bool(frames["thread"].equals(frames["dask"])),
+        "frames_scored": len(frames["thread"]),
+    }
+
+
+# ----------------------------------------------------------------- training
+def training(steps: int, reps: int) -> dict:
+    import torch
+
+    from benchmarks.bench_training import _training_set
+    from csdw_core.policy.configuration import TrainConfig
+    from csdw_core.policy.distributed import run_local, train_data_parallel
+
+    ts = _training_set("csdw")
+    cfg = TrainConfig(steps=steps, batch_size=64, num_threads=1)
+    rates: dict[str, list[float]] = {"1 process x 1 thread": [], "1 process x 2 threads": []}
+    rates["2 gloo processes x 1 thread"] = []
+    old = torch.get_num_threads()
+    with tempfile.TemporaryDirectory(prefix="csdw-bench-ddp-") as tmp:
+        for rep in range(reps):
+            for threads in (1, 2):
+                one = train_data_parallel(ts, cfg.model_copy(update={"num_threads": threads}))
+                rates[f"1 process x {threads} thread{'s' if threads > 1 else ''}"].append(
+                    one.samples_per_s
+                )
+            _, _, two = run_local(ts, cfg, world=2, workdir=Path(tmp) / f"ddp-{rep}")
+            rates["2 gloo processes x 1 thread"].append(two)
+    torch.set_num_threads(old)
+    med = {k: statistics.median(v) for k, v in rates.items()}
+    return {
+        "global_batch": cfg.batch_size,
+        "steps": steps,
+        "repetitions": reps,
+        "samples_per_s": {k: round(v) for k, v in med.items()},
+        "all_samples_per_s": {k: [round(x) for x in v] for k, v in rates.items()},
+        "ratio_2proc_over_1proc_1thread": round(
+            med["2 gloo processes x 1 thread"] / med["1 process x 1 thread"], 3
+        ),
+        "ratio_2proc_over_1proc_2threads": round(
+            med["2 gloo processes x 1 thread"] / med["1 process x 2 threads"], 3
+        ),
+    }
+
+
+def main(quick: bool = False) -> dict:
+    load = [round(x, 2) for x in os.getloadavg()]
+    out = {
+        "load_avg_before": load,
+        "scoring": scoring(40 if quick else 200, 1 if quick else 3),
+        "training": training(50 if quick else 300, 1 if quick else 3),
+    }
+    out["load_avg_after"] = [round(x, 2) for x in os.getloadavg()]
+    return out
+
+
+if __name__ == "__main__":
+    print(json.dumps(main(quick="--quick" in sys.argv), indent=2))
