@@ -154,9 +154,10 @@ def test_flow_logs_parent_and_child_runs(harness, mlflow_uri, tmp_path):
             )
             artifacts = _artifact_paths(client, run.info.run_id)
             assert "eval/trials.parquet" in artifacts and "eval/summary.json" in artifacts
-            assert any(
-                p.startswith("checkpoint/") and p.endswith(".safetensors") for p in artifacts
-            )
+            assert "checkpoint/policy/model.safetensors" in artifacts
+            # the resume state (model + AdamW moments per kept step) stays in the work dir
+            assert not any(p.startswith("checkpoint/checkpoints/") for p in artifacts)
+            assert (Path(run.data.tags["csdw.train_dir"]) / "checkpoints").is_dir()
             assert run.inputs.dataset_inputs, "dataset not logged as a run input"
             assert run.data.metrics["train/wall_time_s"] > 0
             assert (
