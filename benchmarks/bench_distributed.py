@@ -7,9 +7,11 @@
   ``distributed.LocalCluster`` of 2 worker processes of 1 thread
   (:func:`flows.pipeline.make_task_runner`, ``runner: dask``). Both against one local
   Prefect server in its own process (:func:`flows.services.local_api`), fresh work
-  directories each time, interleaved repetitions in this run. Reported: the map's
-  wall (median) and the whole flow's (the Dask cluster's start included), their
-  ratio Dask / threads, and that both score every frame identically.
+  directories each time, interleaved repetitions in this run. Each flow maps the
+  episodes twice: ``cold`` (Dask's worker processes import the stage on their first
+  task) and ``warm``. Reported: medians of both maps and of the whole flow (the Dask
+  cluster's start and stop included), the ratios Dask / threads, and that both score
+  every frame identically.
 * **Gloo data-parallel training on CPU** (:mod:`csdw_core.policy.distributed`): the
   default policy (H=20, 3x256 MLP) on a synthetic 14-joint dataset, global batch 64,
   CSDW setting: two gloo processes of 1 torch thread each (32 rows per rank) against
@@ -39,14 +41,14 @@ CHUNK = 10
 
 # ------------------------------------------------------------------ scoring
 def _dataset(root: Path, episodes: int) -> tuple[Path, Path, object]:
-    """A tracking dataset (900 frames x 6 channels per episode) and its calibration."""
+    """A tracking dataset (1,500 frames x 14 channels per episode, the paper's scale) and its calibration."""
     from lerobot_builders import make_lerobot_dataset, tracking_episode
 
     from csdw_core.config import CsdwConfig
     from csdw_core.pipeline.stages import calibrate
 
     ds = make_lerobot_dataset(
-        root / "ds", [tracking_episode(900, 6, seed=s) for s in range(episodes)], fps=30
+        root / "ds", [tracking_episode(1500, 14, seed=s) for s in range(episodes)], fps=30
     )
     scoring = CsdwConfig()
     out = root / "calib"
@@ -55,8 +57,12 @@ def _dataset(root: Path, episodes: int) -> tuple[Path, Path, object]:
     return ds, Path(cal.calibration), scoring
 
 
-def _score_once(runner: str, work: Path, params: list) -> tuple[float, float, list[Path]]:
-    """(map wall s, flow wall s, score files) of one mapped scoring flow on ``runner``."""
+def _score_once(runner: str, work: Path, params: list) -> tuple[dict[str, float], list[Path]]:
+    """Walls (s) of one scoring flow on ``runner``, and the warm map's score files.
+
+    The flow maps the episodes twice, into two work directories (nothing cached):
+    ``cold`` (the Dask workers import the stage on their first task) and ``warm``.
+    """
     from prefect import flow
 
     from csdw_core.pipeline import PipelineConfig
@@ -65,14 +71,18 @@ def _score_once(runner: str, work: Path, params: list) -> tuple[float, float, li
     cfg = PipelineConfig(profile="tiny", runner=runner, max_workers=2)
 
     @flow(name=f"bench-score-{runner}", task_runner=make_task_runner(cfg))
-    def mapped() -> tuple[float, list[str]]:
-        t0 = time.perf_counter()
-        results = PrefectExecutor().map("score", str(work), "bench", params)
-        return time.perf_counter() - t0, [str(r.scores) for r in results]
+    def mapped() -> tuple[dict[str, float], list[str]]:
+        walls = {}
+        for kind in ("cold", "warm"):
+            t0 = time.perf_counter()
+            results = PrefectExecutor().map("score", str(work / kind), "bench", params)
+            walls[f"{kind} map"] = time.perf_counter() - t0
+        return walls, [str(r.scores) for r in results]
 
     t0 = time.perf_counter()
-    map_s, files = mapped()
-    return map_s, time.perf_counter() - t0, [Path(f) for f in files]
+    walls, files = mapped()
+    walls["flow"] = time.perf_counter() - t0
+    return walls, [Path(f) for f in files]
 
 
 def scoring(episodes: int, reps: int) -> dict:
@@ -97,19 +107,20 @@ def scoring(episodes: int, reps: int) -> dict:
         saved = {k: os.environ.get(k) for k in ("PREFECT_API_URL", "PREFECT_API_AUTH_STRING")}
         try:
             os.environ.update(local_api(api_state, timeout=180))
-            walls: dict[str, dict[str, list[float]]] = {
-                r: {"map": [], "flow": []} for r in ("thread", "dask")
-            }
+            walls: dict[str, dict[str, list[float]]] = {"thread": {}, "dask": {}}
             frames: dict[str, pd.DataFrame] = {}
             for rep in range(reps):
                 for runner in ("thread", "dask"):
-                    map_s, flow_s, files = _score_once(runner, root / f"{runner}-{rep}", params)
-                    walls[runner]["map"].append(map_s)
-                    walls[runner]["flow"].append(flow_s)
+                    got, files = _score_once(runner, root / f"{runner}-{rep}", params)
+                    for k, v in got.items():
+                        walls[runner].setdefault(k, []).append(v)
                     frames[runner] = pd.concat(
                         [pd.read_parquet(f) for f in files], ignore_index=True
                     )
         finally:
+            from prefect.logging.handlers import APILogHandler
+
+            APILogHandler.flush()  # send the runs' logs before the server stops
             local_api_down(api_state)
             for k, v in saved.items():
                 if v is None:
@@ -121,12 +132,10 @@ def scoring(episodes: int, reps: int) -> dict:
         "episodes": episodes,
         "task_runs": len(params),
         "repetitions": reps,
-        "thread_map_s": round(med["thread"]["map"], 2),
-        "dask_map_s": round(med["dask"]["map"], 2),
-        "ratio_dask_over_thread_map": round(med["dask"]["map"] / med["thread"]["map"], 3),
-        "thread_flow_s": round(med["thread"]["flow"], 2),
-        "dask_flow_s (cluster start included)": round(med["dask"]["flow"], 2),
-        "ratio_dask_over_thread_flow": round(med["dask"]["flow"] / med["thread"]["flow"], 3),
+        "median_s": {r: {k: round(v, 2) for k, v in m.items()} for r, m in med.items()},
+        "ratio_dask_over_thread": {
+            k: round(med["dask"][k] / med["thread"][k], 3) for k in med["thread"]
+        },
         "all_s": {r: {k: [round(x, 2) for x in v] for k, v in w.items()} for r, w in walls.items()},
         "identical_scores": bool(frames["thread"].equals(frames["dask"])),
         "frames_scored": len(frames["thread"]),
