@@ -48,7 +48,10 @@ def _dataset(root: Path, episodes: int) -> tuple[Path, Path, object]:
     from csdw_core.pipeline.stages import calibrate
 
     ds = make_lerobot_dataset(
-        root / "ds", [tracking_episode(1500, 14, seed=s) for s in range(episodes)], fps=30
+        root / "ds",
+        [tracking_episode(1500, 14, seed=s) for s in range(episodes)],
+        fps=30,
+        version="v2.1",  # written directly as parquet (lerobot's v3.0 writer: ~4 s an episode)
     )
     scoring = CsdwConfig()
     out = root / "calib"
@@ -118,9 +121,6 @@ def scoring(episodes: int, reps: int) -> dict:
                         [pd.read_parquet(f) for f in files], ignore_index=True
                     )
         finally:
-            from prefect.logging.handlers import APILogHandler
-
-            APILogHandler.flush()  # send the runs' logs before the server stops
             local_api_down(api_state)
             for k, v in saved.items():
                 if v is None:
@@ -182,10 +182,14 @@ def training(steps: int, reps: int) -> dict:
 
 
 def main(quick: bool = False) -> dict:
+    import signal
+
+    # `timeout` or a kill sends SIGTERM: exit through the `finally` that stops the server
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     load = [round(x, 2) for x in os.getloadavg()]
     out = {
         "load_avg_before": load,
-        "scoring": scoring(40 if quick else 200, 1 if quick else 3),
+        "scoring": scoring(40 if quick else 200, 1 if quick else 2),
         "training": training(50 if quick else 300, 1 if quick else 3),
     }
     out["load_avg_after"] = [round(x, 2) for x in os.getloadavg()]

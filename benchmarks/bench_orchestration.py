@@ -32,6 +32,7 @@ import argparse
 import functools
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -301,6 +302,8 @@ def measure(
     from flows.services import local_api, local_api_down
 
     os.environ[THREADS_ENV] = str(resolve_threads())  # every process the same torch threads
+    # `timeout` or a kill sends SIGTERM: exit through the `finally` that stops the server
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     with tempfile.TemporaryDirectory(prefix="csdw-bench-orch-") as tmp:
         root = keep or Path(tmp)
         api_state = root / "prefect-api"
