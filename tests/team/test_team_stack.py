@@ -319,7 +319,7 @@ def test_deployment_runs_on_the_team_stack(stack, tmp_path):
     assert reran, "the killed worker's task was not run again"
     a = pd.read_parquet(tmp_path / "clean" / "report" / "trials.parquet")
     b = pd.read_parquet(tmp_path / "killed" / "report" / "trials.parquet")
-    pd.testing.assert_frame_equal(a.drop(columns="wall_s"), b.drop(columns="wall_s"))
+    pd.testing.assert_frame_equal(a, b)  # outcomes only: wall times live in eval.json
     print(
         f"startup {stack['startup_s']:.1f} s, both runs {runs_s:.1f} s "
         f"(killed Dask worker {killed} at the gate, rerun in {rerun_pid}; "
