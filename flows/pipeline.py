@@ -166,7 +166,9 @@ def make_task_runner(config: PipelineConfig):
                 "threads_per_worker": 1,
                 "processes": True,
                 "host": "127.0.0.1",
-                "dashboard_address": None,
+                # None still starts the scheduler's HTTP server on :8787; a random
+                # loopback port keeps two flows (or another Dask) from colliding.
+                "dashboard_address": "127.0.0.1:0",
             }
         )
     return ThreadPoolTaskRunner(max_workers=config.max_workers)

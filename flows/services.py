@@ -139,7 +139,11 @@ def spawn(
             cwd=str(cwd or os.getcwd()),
             user=user,
         )
-    record = {"pid": proc.pid, "create_time": psutil.Process(proc.pid).create_time()}
+    record = {
+        "pid": proc.pid,
+        "create_time": psutil.Process(proc.pid).create_time(),
+        "cmd": [str(c) for c in cmd],
+    }
     (state / f"{name}.pid").write_text(json.dumps(record))
     return proc.pid
 
@@ -166,10 +170,30 @@ def read_pid(state: Path, name: str) -> int | None:
         return None
     created = record.get("create_time")
     # psutil derives start times from the kernel's boot time, which some VMs and
-    # containers report with a second or two of jitter: allow 10 s.
-    if created is not None and abs(psutil.Process(pid).create_time() - float(created)) > 10.0:
-        return None  # the PID was reused by an unrelated process
-    return pid
+    # containers report with jitter that grows with the clock's drift: 10 s, or
+    # else the command line we started (a reused PID would run something else).
+    try:
+        if created is None or abs(psutil.Process(pid).create_time() - float(created)) <= 10.0:
+            return pid
+        return pid if _same_command(psutil.Process(pid).cmdline(), record.get("cmd")) else None
+    except (psutil.Error, ValueError, TypeError):
+        return None
+
+
+def _same_command(live: list[str], started: object) -> bool:
+    """True if ``live`` (a process's argv) runs the ``started`` command list.
+
+    A console script's argv is ``[python, /path/script, args...]`` where we started
+    ``[/path/script, args...]``: the arguments must match exactly and the program's
+    name must appear in the live argv.
+    """
+    if not isinstance(started, list) or not started or not live:
+        return False
+    args = [str(a) for a in started[1:]]
+    if args and live[-len(args) :] != args:
+        return False
+    program = Path(str(started[0])).name
+    return any(Path(a).name == program for a in live[: len(live) - len(args)])
 
 
 def process_tree(pid: int) -> list[psutil.Process]:

@@ -59,3 +59,22 @@ def test_a_pid_file_of_a_reused_pid_is_not_ours(tmp_path):
     (tmp_path / "me.pid").write_text(json.dumps({"pid": os.getpid(), "create_time": created}))
     assert read_pid(tmp_path, "me") == os.getpid()
     assert read_pid(tmp_path, "absent") is None
+
+
+def test_a_drifted_start_time_is_ours_only_when_the_command_line_matches(tmp_path):
+    import subprocess
+    import sys
+
+    # a console script's argv is [python, script, args...]; we record [script, args...]
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        started = [sys.executable, "-c", "import time; time.sleep(30)"]
+        record = {"pid": proc.pid, "create_time": 1.0, "cmd": started}
+        (tmp_path / "srv.pid").write_text(json.dumps(record))
+        assert read_pid(tmp_path, "srv") == proc.pid  # clock drift: same command
+        record["cmd"] = [sys.executable, "-c", "something else"]
+        (tmp_path / "srv.pid").write_text(json.dumps(record))
+        assert read_pid(tmp_path, "srv") is None  # a reused PID runs another command
+    finally:
+        proc.kill()
+        proc.wait()
