@@ -21,7 +21,7 @@ STAMP := $(VENV)/.synced
 PROFILE ?= quick
 TEAM_STATE ?= .state/team
 
-.PHONY: help setup test test-fast lint format bench run serve down team-up team-down reproduce-table1 schemas clean
+.PHONY: help setup test test-fast lint format bench run serve down team-up team-down reproduce-table1 ablations schemas clean
 
 help:  ## list the targets
 	@grep -E '^[a-z0-9-]+:.*##' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s $$'\t'
@@ -73,6 +73,9 @@ reproduce-table1: $(STAMP)  ## Table 1 in simulation: PROFILE=quick (default, < 
 	$(BIN)/python -m flows.run --profile $(PROFILE) --report-dir reports/table1-$(PROFILE)
 	cp reports/table1-$(PROFILE)/table.md reports/table1.md
 	cp reports/table1-$(PROFILE)/table.csv reports/table1.csv
+
+ablations: $(STAMP)  ## the controlled sweeps (mechanism, weighting): PROFILE=tiny|quick|full (quick: < 60 min), report in reports/ablations
+	$(BIN)/python -m flows.ablations --profile $(PROFILE)
 
 schemas: $(STAMP)  ## regenerate schemas/*.json from the pydantic models
 	$(BIN)/python -m csdw_core.schemas_export schemas

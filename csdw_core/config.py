@@ -29,6 +29,9 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+ADDED_FIELDS: dict[str, object] = {"channel_group": "all"}
+"""Fields added after the first published hashes, with the default that leaves them out of it."""
+
 
 class CsdwConfig(BaseModel):
     """Every knob of CSDW calibration, scoring (paper eqs. 4-5) and the Hybrid labels."""
@@ -84,6 +87,9 @@ class CsdwConfig(BaseModel):
     """Frames whose response interval is cut by the episode end: unscored (``X = 0``) or scored over the cut windows."""
     pool: Literal["max", "mean", "rms"] = "max"
     """Pooling of channel scores ``X``, ``E``, ``r`` over active channels into frame values."""
+    channel_group: Literal["all", "arms", "grippers"] = "all"
+    """Channels pooled into the frame values (an ablation knob): every active channel, the
+    arm joints only, or the grippers only (calibration is unchanged; cue scales follow)."""
 
     # ---- 3.3 frame weights --------------------------------------------------------------
     cue_percentile: float = Field(99.0, gt=0.0, le=100.0)
@@ -118,6 +124,14 @@ class CsdwConfig(BaseModel):
         return max(1, round(self.K_max_s * fps))
 
     def config_hash(self) -> str:
-        """A stable 12-hex-digit sha256 of the resolved config (all fields, sorted keys)."""
-        text = json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+        """A stable 12-hex-digit sha256 of the resolved config (all fields, sorted keys).
+
+        Fields added after the hash was first published (:data:`ADDED_FIELDS`) enter it only
+        when they differ from their default, so earlier configs keep their hash.
+        """
+        data = self.model_dump(mode="json")
+        for name, default in ADDED_FIELDS.items():
+            if data.get(name) == default:
+                data.pop(name)
+        text = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()[:12]

@@ -274,7 +274,17 @@ def _pooled(
 ) -> dict[str, np.ndarray]:
     """Pooled ``(T,)`` ``X, E, r`` from calibrated ``u, s`` (only those channel fields are kept)."""
     _, _, out = _channel_values(u, s, arrays, cfg, ("X", "E", "r"))
-    return {key: pool(out[key], arrays.active, cfg.pool) for key in ("X", "E", "r")}
+    active = arrays.active & _in_group(arrays.gripper, cfg.channel_group)
+    return {key: pool(out[key], active, cfg.pool) for key in ("X", "E", "r")}
+
+
+def _in_group(gripper: np.ndarray, group: str) -> np.ndarray:
+    """``(J,)`` bool: the channels ``cfg.channel_group`` pools (all, arm joints, grippers)."""
+    if group == "arms":
+        return ~gripper
+    if group == "grippers":
+        return gripper.copy()
+    return np.ones_like(gripper, dtype=bool)
 
 
 def raw_profiles(ep: Episode, calib: Calibration, cfg: CsdwConfig) -> dict[str, np.ndarray]:

@@ -22,6 +22,18 @@ deployments:
       config:
         profile: quick
 
+  - name: ablations
+    entrypoint: flows/ablations.py:ablations_flow
+    description: The controlled sweeps of issue 13 (mechanism replay and learned, weighting variants).
+    work_pool:
+      name: csdw-process
+      job_variables:
+        env:
+          MLFLOW_TRACKING_URI: "{{ $MLFLOW_TRACKING_URI }}"
+    parameters:
+      plan:
+        profile: quick
+
   - name: full-pipeline-k8s
     entrypoint: flows/pipeline.py:full_pipeline
     description: The same flow on a Kubernetes work pool (one pod per flow run).

@@ -62,11 +62,25 @@ class ArmConfig(_Cfg):
     """Reflected rotor inertia added to every arm joint (kg m^2)."""
     gravity_compensation: bool = True
     """Compensate link gravity in the joint torques (as arm controllers do)."""
+    stiffness_scale: float = Field(1.0, ge=0.05, le=50.0)
+    """Scale of the whole joint impedance (the mechanism sweep's knob): the controller uses
+    ``stiffness * s`` and ``damping * sqrt(s)`` (same damping ratio); torque limits unchanged."""
 
     @field_validator("stiffness", "damping", "torque_limit")
     @classmethod
     def _check_six(cls, v, info):
         return _six(info.field_name, v)
+
+    @property
+    def joint_stiffness(self) -> tuple[float, ...]:
+        """The stiffness the controller applies: ``stiffness * stiffness_scale`` (N m / rad)."""
+        return tuple(k * self.stiffness_scale for k in self.stiffness)
+
+    @property
+    def joint_damping(self) -> tuple[float, ...]:
+        """The damping the controller applies: ``damping * sqrt(stiffness_scale)`` (N m s / rad)."""
+        root = math.sqrt(self.stiffness_scale)
+        return tuple(d * root for d in self.damping)
 
 
 class GripperConfig(_Cfg):

@@ -109,3 +109,32 @@ def replay(
         return dict(info["stages"])
     finally:
         env.close()
+
+
+def engaged_axial_stiffness(task: str, seed: int, config: SimConfig | None = None) -> float:
+    """``K_ax`` (N/m) at the pose where the scripted operator first engages the part.
+
+    Runs the operator of ``task`` from ``reset(seed=seed)`` until the insertion
+    engages and returns :meth:`~csdw_core.sim.tasks.insertion.InsertionTask.axial_stiffness`
+    there (the arms' joint stiffness mapped onto the insertion axis, in series);
+    NaN when the operator never engages within the time limit.
+    """
+    from csdw_core.sim import make_env
+    from csdw_core.sim.teleop import SCRIPTS, Operator
+
+    env = make_env(task, config, terminate_on_success=False)
+    try:
+        env.reset(seed=seed)
+        if not hasattr(env, "axial_stiffness"):
+            raise ValueError(f"task {task} has no insertion axis")
+        op = Operator(env, np.random.default_rng([seed, 1]))
+        script = SCRIPTS[task](op)
+        for _ in script:
+            _, _, _, truncated, _ = env.step(op.action())
+            if env.engaged:
+                return float(env.axial_stiffness())
+            if truncated:
+                break
+        return float("nan")
+    finally:
+        env.close()

@@ -95,7 +95,7 @@ def configure_robot(spec: mujoco.MjSpec, cfg: SimConfig) -> None:
             joint.armature = mjcf_float(a.armature)
             joint.actgravcomp = gc
             act = spec.actuator(f"{side}_{name}")
-            set_position_gains(act, a.stiffness[i], a.damping[i])
+            set_position_gains(act, a.joint_stiffness[i], a.joint_damping[i])
             act.forcerange = mjcf_floats(-a.torque_limit[i], a.torque_limit[i])
         for k in ("a", "b"):
             joint = spec.joint(f"{side}_finger_{k}")

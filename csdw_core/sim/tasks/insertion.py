@@ -190,7 +190,7 @@ class InsertionTask(SimTask):
         m, d = env.model, env.data
         mujoco.mj_forward(m, d)
         a = d.site_xmat[self.mouth].reshape(3, 3)[:, 0]
-        k = np.asarray(env.config.arm.stiffness)
+        k = np.asarray(env.config.arm.joint_stiffness)
         sides = sides or self.push_sides
         jp = np.zeros((3, m.nv))
         compliance = 0.0

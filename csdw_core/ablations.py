@@ -1,0 +1,868 @@
+"""The controlled sweeps of issue 13: when does command information matter?
+
+Three sweeps, each a list of grid points run through the pipeline's own keyed
+stages (:mod:`csdw_core.pipeline.store`: cached and resumable), with the
+numbers aggregated here (no Prefect, no MLflow; ``flows/ablations.py`` adds
+both):
+
+* ``replay`` (mechanism, open loop): for every insertion task and every value
+  of one simulator knob at a time (joint-impedance scale, latency, seat travel
+  ``d``, latch force ``F``), stage ``replay`` records demonstrations under that
+  config and replays their commands and their State-as-Action targets.
+* ``mechanism`` (learned): State and Command policies trained and evaluated
+  (paired trial seeds) at several stiffness scales of one task.
+* ``weighting``: variants of the CSDW weighting (gamma, Hybrid percentile, each
+  score term alone or left out, channel groups, the literal formulas); every
+  variant's localisation by ground-truth phase on every task, and learned
+  success (paired with the default variant: same data, training seeds and
+  trial seeds) for the variants the profile trains.
+
+The quasi-static prediction: a State target asks for the seat at most, so the
+arm pushes with about ``K_ax d`` against the latch ``F`` and the engaged
+friction ``f``; State can seat the part only when the margin
+``K_ax d / (F + f)`` exceeds 1, and the State-vs-Command gap should close there.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Protocol
+
+import numpy as np
+import pandas as pd
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from csdw_core.config import CsdwConfig
+from csdw_core.constants import TASK_STAGES
+from csdw_core.pipeline import driver, store
+from csdw_core.pipeline.config import PipelineConfig, deep_merge
+from csdw_core.pipeline.stages import replay
+from csdw_core.pipeline.stages.base import StageParams, StageResult
+from csdw_core.sim.config import SimConfig
+
+INSERTION_TASKS = ("cable_insertion", "connector_mating")
+"""The tasks with a latch (the mechanism sweep's tasks)."""
+AXES = ("stiffness_scale", "latency_ms", "seat_travel", "latch_force")
+"""The mechanism sweep's knobs, varied one at a time around the default config."""
+DEFAULT_ARM = "default"
+"""The weighting variant every other one is compared with (CSDW as Table 1 trains it)."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
+
+
+# --------------------------------------------------------------------------- the plan
+
+
+class ReplayGrid(_Model):
+    """Open-loop replays: one knob at a time, every value on every task, ``seeds`` each."""
+
+    tasks: tuple[str, ...] = INSERTION_TASKS
+    """Insertion tasks to sweep."""
+    seeds: int = Field(4, ge=1, le=1000)
+    """Demonstrations (and replay pairs) per grid point and task."""
+    seed: int = Field(0, ge=0)
+    """First demonstration seed."""
+    stiffness_scale: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0, 8.0)
+    """Joint-impedance scales (``SimConfig.arm.stiffness_scale``)."""
+    latency_ms: tuple[float, ...] = (0.0, 120.0)
+    """Command latencies (ms) besides the default (``SimConfig.latency_ms``)."""
+    seat_travel: tuple[float, ...] = (0.012, 0.024)
+    """Seat travels ``d`` (m) besides the default (the task's ``InsertionConfig.seat_travel``)."""
+    latch_force: tuple[float, ...] = (0.5, 2.0)
+    """Latch forces ``F`` (N) besides the default (the task's ``InsertionConfig.latch_force``)."""
+
+    @field_validator("tasks")
+    @classmethod
+    def _insertion(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        bad = [t for t in v if t not in INSERTION_TASKS]
+        if bad:
+            raise ValueError(f"replay tasks must be insertion tasks {INSERTION_TASKS}, got {bad}")
+        return v
+
+    @field_validator("stiffness_scale", "latency_ms", "seat_travel", "latch_force")
+    @classmethod
+    def _finite(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if any(not (math.isfinite(x) and x >= 0) for x in v):
+            raise ValueError(f"sweep values must be finite and >= 0, got {v}")
+        return tuple(dict.fromkeys(float(x) for x in v))
+
+
+class MechanismLearned(_Model):
+    """Learned State vs Command policies along the stiffness axis of one task."""
+
+    task: str = "cable_insertion"
+    """Insertion task."""
+    stiffness_scale: tuple[float, ...] = (1.0, 4.0, 8.0)
+    """Stiffness scales to train at (empty: skip the learned mechanism sweep)."""
+    overrides: dict[str, Any] = Field(default_factory=dict)
+    """PipelineConfig fields for this sweep's budget (e.g. ``{"train": {"steps": 4000}}``)."""
+
+    @field_validator("task")
+    @classmethod
+    def _insertion(cls, v: str) -> str:
+        if v not in INSERTION_TASKS:
+            raise ValueError(f"task must be an insertion task {INSERTION_TASKS}, got {v}")
+        return v
+
+
+class WeightingGrid(_Model):
+    """Weighting variants (names of :data:`ARMS`): localisation everywhere, learning for some."""
+
+    arms: tuple[str, ...] = ()
+    """Variants whose localisation is measured (``default`` is always added)."""
+    tasks: tuple[str, ...] = ()
+    """Tasks of the localisation breakdown (empty: every task of the base profile)."""
+    learned_arms: tuple[str, ...] = ()
+    """Variants trained and evaluated (paired with ``default``)."""
+    learned_tasks: tuple[str, ...] = ()
+    """Tasks the learned variants are trained on."""
+
+    @field_validator("arms", "learned_arms")
+    @classmethod
+    def _known(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        bad = [a for a in v if a not in ARMS]
+        if bad:
+            raise ValueError(f"unknown weighting variant(s) {bad}; choose from {list(ARMS)}")
+        return v
+
+
+class AblationPlan(_Model):
+    """Everything ``make ablations`` runs; ``profile`` picks :data:`ABLATION_PROFILES`."""
+
+    profile: Literal["tiny", "quick", "full", "custom"] = "custom"
+    """Preset (tiny, quick, full); its Table 1 pipeline profile is the base config."""
+    base: PipelineConfig = Field(default_factory=lambda: PipelineConfig(profile="tiny"))
+    """Table 1's config: data, training seeds, trial seeds and budget of the weighting sweep."""
+    replay: ReplayGrid = ReplayGrid()
+    """Open-loop mechanism sweep."""
+    mechanism: MechanismLearned = MechanismLearned(stiffness_scale=())
+    """Learned State vs Command along the stiffness axis."""
+    weighting: WeightingGrid = WeightingGrid()
+    """Weighting variants."""
+    report_dir: str = "reports/ablations"
+    """Where the figures and ``ablations.md`` go."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _expand_profile(cls, data: Any) -> Any:
+        """A named ``profile`` fills every field it sets; fields given explicitly win."""
+        if isinstance(data, dict) and data.get("profile", "custom") in ABLATION_PROFILES:
+            return deep_merge(ABLATION_PROFILES[data["profile"]], data)
+        return data
+
+    @classmethod
+    def from_profile(cls, name: str, **overrides: Any) -> AblationPlan:
+        """The preset ``name`` with ``overrides`` merged in (nested dicts merge)."""
+        if name not in ABLATION_PROFILES:
+            raise ValueError(f"unknown ablation profile {name!r}; choose {list(ABLATION_PROFILES)}")
+        return cls.model_validate({**overrides, "profile": name})
+
+    @property
+    def work_dir(self) -> str:
+        """The pipeline's work directory: Table 1's stages are reused when keys match."""
+        return str(Path(self.base.work_dir).resolve())
+
+
+# --------------------------------------------------------------------------- weighting arms
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One weighting variant: the scoring fields it changes and the setting it trains."""
+
+    name: str
+    group: str
+    """Which sweep it belongs to (gamma, percentile, terms, channels, formulas)."""
+    scoring: Mapping[str, Any] = field(default_factory=dict)
+    setting: str = "csdw"
+
+    def config(self, base: CsdwConfig) -> CsdwConfig:
+        """``base`` with this arm's fields (validated)."""
+        return CsdwConfig.model_validate({**base.model_dump(), **dict(self.scoring)})
+
+    def params_value(self, knob: str) -> Any:
+        """One swept value of this arm over the default config (for plots)."""
+        return self.params(CsdwConfig())[knob]
+
+    def params(self, base: CsdwConfig) -> dict[str, Any]:
+        """The swept values (MLflow params): every knob any arm varies, at this arm's value."""
+        cfg = self.config(base)
+        literal = sum(getattr(cfg, k) == v for k, v in LITERAL.items())
+        return {
+            "arm": self.name,
+            "group": self.group,
+            "setting": self.setting,
+            "gamma": 0.0 if self.setting == "command" else cfg.gamma,
+            "hybrid_percentile": cfg.hybrid_percentile,
+            "w_C_r": cfg.profile_weights[0],
+            "w_C_l": cfg.profile_weights[1],
+            "w_C_e": cfg.profile_weights[2],
+            "channel_group": cfg.channel_group,
+            "literal_switches": int(literal),
+        }
+
+
+LITERAL: dict[str, str] = {
+    "response_time": "change_xcorr",
+    "unresolved": "literal",
+    "cue_scale_values": "positive",
+    "rate_discount": "rational",
+    "noise_floor": "jitter",
+    "episode_end": "cut",
+}
+"""The paper's literal reading of each formula the design corrected (``csdw_core.config``)."""
+
+
+def _arms() -> dict[str, Arm]:
+    arms = [Arm(DEFAULT_ARM, "default")]
+    arms.append(Arm("gamma=0", "gamma", {"gamma": 0.0}, setting="command"))
+    arms += [Arm(f"gamma={g:g}", "gamma", {"gamma": g}) for g in (0.5, 2.0, 4.0)]
+    arms += [
+        Arm(f"hybrid p{p}", "percentile", {"hybrid_percentile": float(p)}, setting="hybrid")
+        for p in (40, 60, 80, 90)
+    ]
+    terms = ("C_r", "C_l", "C_e")
+    base = (0.5, 0.25, 0.25)
+    for i, t in enumerate(terms):
+        alone = tuple(1.0 if j == i else 0.0 for j in range(3))
+        arms.append(Arm(f"{t} alone", "terms", {"profile_weights": alone}))
+        rest = sum(w for j, w in enumerate(base) if j != i)
+        out = tuple(0.0 if j == i else w / rest for j, w in enumerate(base))
+        arms.append(Arm(f"without {t}", "terms", {"profile_weights": out}))
+    arms += [Arm(f"{g} only", "channels", {"channel_group": g}) for g in ("arms", "grippers")]
+    arms.append(Arm("literal", "formulas", dict(LITERAL)))
+    arms += [Arm(f"literal {k}", "formulas", {k: v}) for k, v in LITERAL.items()]
+    return {a.name: a for a in arms}
+
+
+ARMS: dict[str, Arm] = _arms()
+"""Every weighting variant by name (``gamma=0`` is the Command setting: unit weights)."""
+
+
+def _trains_weights(arm: Arm) -> bool:
+    """Whether an arm's weights differ from unit weights (a localisation is meaningful)."""
+    return arm.setting == "csdw"
+
+
+# --------------------------------------------------------------------------- profiles
+
+_LOCALISED_ARMS = tuple(a for a in ARMS if ARMS[a].setting == "csdw" and a != DEFAULT_ARM)
+_QUICK_ARMS = tuple(
+    a for a in _LOCALISED_ARMS if a == "gamma=2" or ARMS[a].group in ("terms", "channels")
+) + ("literal",)
+ABLATION_PROFILES: dict[str, dict[str, Any]] = {
+    # Tests and a first look: a minute or two.
+    "tiny": {
+        "profile": "tiny",
+        "base": {"profile": "tiny", "source": {"tasks": ["cable_insertion"], "episodes": 3}},
+        "replay": {
+            "tasks": ["connector_mating"],
+            "seeds": 1,
+            "stiffness_scale": [0.5, 8.0],
+            "latency_ms": [],
+            "seat_travel": [],
+            "latch_force": [],
+        },
+        "mechanism": {"task": "cable_insertion", "stiffness_scale": [1.0, 8.0]},
+        "weighting": {
+            "arms": ["gamma=2", "without C_r"],
+            "tasks": ["cable_insertion"],
+            "learned_arms": ["gamma=2"],
+            "learned_tasks": ["cable_insertion"],
+        },
+        "report_dir": "reports/ablations-tiny",
+    },
+    # `make ablations` (default): sized to finish within an hour on two cores.
+    "quick": {
+        "profile": "quick",
+        "base": {"profile": "quick"},
+        "replay": {"seeds": 6},
+        "mechanism": {
+            "task": "cable_insertion",
+            "stiffness_scale": [1.0, 4.0, 8.0],
+            "overrides": {
+                "source": {"tasks": ["cable_insertion"], "episodes": 40},
+                "train": {"settings": ["state", "command"], "steps": 6000},
+                "evaluation": {"trials": 20, "videos": 0},
+            },
+        },
+        "weighting": {
+            "arms": list(_QUICK_ARMS),
+            "learned_arms": ["gamma=0", "gamma=2", "hybrid p60", "hybrid p90"],
+            "learned_tasks": ["cable_insertion"],
+        },
+    },
+    # Everything on every task with Table 1's full budget (many hours).
+    "full": {
+        "profile": "full",
+        "base": {"profile": "full"},
+        "replay": {
+            "seeds": 20,
+            "stiffness_scale": [0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0],
+            "latency_ms": [0.0, 120.0],
+            "seat_travel": [0.003, 0.012, 0.018, 0.024],
+            "latch_force": [0.2, 0.5, 1.0, 2.0, 4.0],
+        },
+        "mechanism": {"task": "cable_insertion", "stiffness_scale": [0.5, 1.0, 2.0, 4.0, 8.0]},
+        "weighting": {
+            "arms": list(_LOCALISED_ARMS),
+            "learned_arms": [a for a in ARMS if a != DEFAULT_ARM],
+            "learned_tasks": ["cable_insertion", "connector_mating", "package_transfer"],
+        },
+    },
+}
+"""Named ablation presets; ``base`` is the Table 1 pipeline profile of the same name."""
+
+
+# --------------------------------------------------------------------------- grid points
+
+
+@dataclass(frozen=True)
+class ReplayPoint:
+    """One open-loop grid point: a knob at one value on one task."""
+
+    task: str
+    axis: str
+    value: float
+    sim: SimConfig
+
+    @property
+    def name(self) -> str:
+        return f"{self.task} {self.axis}={self.value:g}"
+
+    def swept(self) -> dict[str, Any]:
+        """The four knobs at this point (MLflow params), and which one is varied."""
+        ins = replay._insertion(self.sim, self.task)
+        return {
+            "task": self.task,
+            "axis": self.axis,
+            "stiffness_scale": self.sim.arm.stiffness_scale,
+            "latency_ms": self.sim.latency_ms,
+            "seat_travel": ins.seat_travel,
+            "latch_force": ins.latch_force,
+            "friction": ins.friction,
+        }
+
+
+def sim_at(base: SimConfig, task: str, axis: str, value: float) -> SimConfig:
+    """``base`` with one knob of :data:`AXES` set (an insertion knob on ``task``'s latch)."""
+    data = base.model_dump()
+    if axis == "stiffness_scale":
+        update = {"arm": {"stiffness_scale": value}}
+    elif axis == "latency_ms":
+        update = {"latency_ms": value}
+    elif axis in ("seat_travel", "latch_force"):
+        from csdw_core.sim.registry import get_task
+
+        key = get_task(task).task_cls.config_field
+        update = {key: {axis: value}}
+    else:
+        raise ValueError(f"unknown axis {axis!r}; choose from {AXES}")
+    return SimConfig.model_validate(deep_merge(data, update))
+
+
+def replay_points(plan: AblationPlan) -> list[ReplayPoint]:
+    """Every open-loop grid point of ``plan`` (the default config is the stiffness-1 point)."""
+    base = plan.base.sim
+    points = []
+    for task in plan.replay.tasks:
+        for axis in AXES:
+            for value in getattr(plan.replay, axis):
+                points.append(ReplayPoint(task, axis, value, sim_at(base, task, axis, value)))
+    return points
+
+
+# --------------------------------------------------------------------------- execution
+
+STAGES: dict[str, Any] = {**driver.STAGES, replay.NAME: replay}
+"""The pipeline's keyed stages and the sweep's own (``replay``)."""
+
+
+def execute(stage: str, work: str, group: str, params: StageParams) -> StageResult:
+    """One keyed stage run (or its finished directory), the pipeline's and the sweep's alike."""
+    mod = STAGES[stage]
+    key = store.stage_key(stage, store.code_version(tuple(mod.CODE)), store.keyed(params))
+    out = Path(work) / group / key
+    return store.run_stage(
+        out, lambda tmp: mod.run(params, tmp), mod.Result, resumable=mod.RESUMABLE
+    )
+
+
+class InlineExecutor:
+    """Every stage in this process, one after the other."""
+
+    def run(self, stage: str, work: str, group: str, params: StageParams) -> StageResult:
+        return execute(stage, work, group, params)
+
+    def map(
+        self, stage: str, work: str, group: str, params: Sequence[StageParams]
+    ) -> list[StageResult]:
+        return [execute(stage, work, group, p) for p in params]
+
+
+class Hooks(Protocol):
+    """What the sweeps report; the flow logs each grid point as one MLflow run."""
+
+    def point_done(
+        self,
+        sweep: str,
+        point: str,
+        params: Mapping[str, Any],
+        metrics: Mapping[str, float],
+        artifacts: Sequence[Path],
+    ) -> None: ...
+
+    def report_done(self, files: Sequence[Path]) -> None: ...
+
+
+class NoHooks:
+    """Reports nothing."""
+
+    def point_done(self, sweep, point, params, metrics, artifacts) -> None:
+        pass
+
+    def report_done(self, files) -> None:
+        pass
+
+
+@dataclass
+class Prepared:
+    """A task's data and weights under one config (the stages before training)."""
+
+    dataset: Path
+    calibration: Path
+    weights: Path
+    labels: Path
+    phases: pd.DataFrame | None
+
+
+def prepare(config: PipelineConfig, task: str, ex: driver.Executor) -> Prepared:
+    """Simulate, ingest, calibrate, score, weigh, diagnose and label ``task`` under ``config``."""
+    from csdw_core.pipeline.stages import calibrate, diagnostics, ingest, labels, score, weights
+
+    work = str(Path(config.work_dir).resolve())
+    scoring = config.scoring
+    source = driver._ingest_params(config, ex, driver.NoHooks(), work, task)
+    ing = ex.run("ingest", work, task, ingest.Params(source=source))
+    from csdw_core.io.lerobot_io import read_info
+
+    episodes = sorted(read_info(ing.dataset).episode_lengths)
+    cal = ex.run("calibrate", work, task, calibrate.Params(dataset=ing.dataset, scoring=scoring))
+    parts = ex.map(
+        "score",
+        work,
+        task,
+        [
+            score.Params(
+                dataset=ing.dataset,
+                calibration=cal.calibration,
+                scoring=scoring,
+                episodes=tuple(c),
+            )
+            for c in store.chunks(episodes, config.chunk_episodes)
+        ],
+    )
+    wts = ex.run(
+        "weights",
+        work,
+        task,
+        weights.Params(
+            parts=tuple(p.scores for p in parts), calibration=cal.calibration, scoring=scoring
+        ),
+    )
+    diag = ex.run(
+        "diagnostics",
+        work,
+        task,
+        diagnostics.Params(dataset=ing.dataset, weights=wts.weights, scoring=scoring),
+    )
+    lab = ex.run(
+        "labels",
+        work,
+        task,
+        labels.Params(
+            dataset=ing.dataset, calibration=cal.calibration, weights=wts.weights, scoring=scoring
+        ),
+    )
+    phases = pd.DataFrame(diag.phases) if diag.phases else None
+    return Prepared(ing.dataset, cal.calibration, wts.weights, lab.labels, phases)
+
+
+def learn(
+    config: PipelineConfig, task: str, setting: str, data: Prepared, ex: driver.Executor
+) -> pd.DataFrame:
+    """Train ``setting`` on every training seed of ``config`` and roll each policy out.
+
+    Returns the trials (``train_seed``, ``seed`` = trial seed, one bool column per
+    stage), on the trial seeds every setting and variant shares.
+    """
+    from csdw_core.pipeline.stages import evaluate, summary, train
+
+    work = str(Path(config.work_dir).resolve())
+    seeds = list(config.train.seeds)
+    trained = ex.map(
+        "train",
+        work,
+        task,
+        [
+            train.Params(
+                dataset=data.dataset,
+                labels=data.labels,
+                weights=data.weights,
+                setting=setting,
+                config=config.train.run_config(seed),
+            )
+            for seed in seeds
+        ],
+    )
+    frames = []
+    groups = store.chunks(config.evaluation.seeds_for(task), config.evaluation.chunk)
+    for seed, tr in zip(seeds, trained, strict=True):
+        evals = ex.map(
+            "evaluate",
+            work,
+            task,
+            [
+                evaluate.Params(run_dir=tr.run_dir, task=task, seeds=tuple(g), sim=config.sim)
+                for g in groups
+            ],
+        )
+        summ = ex.run(
+            "summary", work, task, summary.Params(task=task, parts=tuple(e.trials for e in evals))
+        )
+        frames.append(pd.read_parquet(summ.trials).assign(train_seed=seed))
+    return pd.concat(frames, ignore_index=True)
+
+
+# --------------------------------------------------------------------------- statistics
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson interval of ``k`` successes in ``n`` trials."""
+    from csdw_core.evaluate import wilson_interval
+
+    return wilson_interval(k, n, z)
+
+
+def replay_gap(trials: pd.DataFrame) -> dict[str, float]:
+    """Command and State replay rates with Wilson intervals, and the paired gap with its interval."""
+    from csdw_core.stats import mcnemar_exact, paired_bootstrap
+
+    n = len(trials)
+    cmd, st = trials["command"].to_numpy(bool), trials["state"].to_numpy(bool)
+    c_lo, c_hi = wilson(int(cmd.sum()), n)
+    s_lo, s_hi = wilson(int(st.sum()), n)
+    gap = paired_bootstrap([cmd.astype(float)], [st.astype(float)])
+    _, _, p = mcnemar_exact(cmd, st)
+    return {
+        "trials": float(n),
+        "command_rate": float(cmd.mean()),
+        "command_low": c_lo,
+        "command_high": c_hi,
+        "state_rate": float(st.mean()),
+        "state_low": s_lo,
+        "state_high": s_hi,
+        "gap": gap.value,
+        "gap_low": gap.low,
+        "gap_high": gap.high,
+        "p": p,
+    }
+
+
+def fit_closing_margin(margin: np.ndarray, seated: np.ndarray) -> dict[str, float]:
+    """Where State replay starts seating the part: a logistic fit in ``log(margin)``.
+
+    ``P(seated) = 1 / (1 + exp(-(a + b log m)))`` by maximum likelihood (a small
+    ridge keeps separable data finite); ``m50 = exp(-a / b)`` is the margin at
+    which half the State replays seat the part, to compare with the quasi-static
+    prediction ``m = 1``. Also the largest margin at which no State replay seated
+    and the smallest at which every one did (the bracket the data give directly).
+    """
+    from scipy.optimize import minimize
+
+    m = np.asarray(margin, dtype=float)
+    y = np.asarray(seated, dtype=float)
+    ok = np.isfinite(m) & (m > 0)
+    m, y = m[ok], y[ok]
+    out = {
+        "m50": math.nan,
+        "slope": math.nan,
+        "below_all_fail": math.nan,
+        "above_all_seat": math.nan,
+    }
+    if m.size == 0:
+        return out
+    x = np.log(m)
+
+    def nll(w: np.ndarray) -> float:
+        z = w[0] + w[1] * x
+        return float(np.sum(np.logaddexp(0, z) - y * z) + 1e-3 * (w @ w))
+
+    if 0 < y.sum() < y.size:
+        w = minimize(nll, np.zeros(2), method="BFGS").x
+        if w[1] > 0:
+            out["m50"], out["slope"] = float(math.exp(-w[0] / w[1])), float(w[1])
+    levels = pd.DataFrame({"m": np.round(m, 4), "y": y}).groupby("m")["y"].mean()
+    fails = levels[levels == 0].index
+    seats = levels[levels == 1].index
+    below = fails[fails < (seats.min() if len(seats) else np.inf)]
+    out["below_all_fail"] = float(below.max()) if len(below) else math.nan
+    above = seats[seats > (fails.max() if len(fails) else -np.inf)]
+    out["above_all_seat"] = float(above.min()) if len(above) else math.nan
+    return out
+
+
+def arm_trials(trials: Mapping[str, pd.DataFrame], task: str) -> pd.DataFrame:
+    """One trials table with ``task`` and ``setting`` = the arm's name (for ``report.paired_table``)."""
+    return pd.concat(
+        [df.assign(task=task, setting=name) for name, df in trials.items()], ignore_index=True
+    )
+
+
+def arm_rates(trials: pd.DataFrame, task: str) -> pd.DataFrame:
+    """Per arm and stage: mean over seeds with the hierarchical bootstrap interval."""
+    from csdw_core.report import _reached
+    from csdw_core.stats import hierarchical_bootstrap
+
+    rows = []
+    for arm, df in trials.groupby("setting", sort=False):
+        for stage in TASK_STAGES[task]:
+            groups = [_reached(g, stage).astype(float) for _, g in df.groupby("train_seed")]
+            est = hierarchical_bootstrap(groups)
+            rows.append(
+                {
+                    "task": task,
+                    "arm": arm,
+                    "stage": stage,
+                    "rate": est.value,
+                    "ci_low": est.low,
+                    "ci_high": est.high,
+                    "trials": len(df),
+                }
+            )
+    return pd.DataFrame(rows)
+
+
+def arm_comparisons(arms: Sequence[str]) -> list[tuple[str, str]]:
+    """Each learned arm vs ``default``; Hybrid percentiles also vs the default percentile."""
+    pairs = [(a, DEFAULT_ARM) for a in arms if a != DEFAULT_ARM]
+    pairs += [(a, "hybrid p60") for a in arms if a.startswith("hybrid p") and a != "hybrid p60"]
+    return [p for p in pairs if p[1] in arms or p[1] == DEFAULT_ARM]
+
+
+# --------------------------------------------------------------------------- the sweeps
+
+
+@dataclass
+class Results:
+    """What the sweeps measured (tables; the report and figures are written from these)."""
+
+    replay: pd.DataFrame = field(default_factory=pd.DataFrame)
+    """Per replay grid point: the knobs, rates, gap, K_ax and margin."""
+    replay_trials: pd.DataFrame = field(default_factory=pd.DataFrame)
+    """Every replay trial (for the closing-margin fit)."""
+    mechanism: pd.DataFrame = field(default_factory=pd.DataFrame)
+    """Per learned stiffness point: State and Command rates, paired gap, margin."""
+    localisation: dict[str, dict[str, pd.DataFrame]] = field(default_factory=dict)
+    """task -> arm -> phase breakdown."""
+    learned: dict[str, pd.DataFrame] = field(default_factory=dict)
+    """task -> trials of every learned arm (``setting`` = arm)."""
+
+
+def _with(config: PipelineConfig, update: Mapping[str, Any]) -> PipelineConfig:
+    return PipelineConfig.model_validate(deep_merge(config.model_dump(mode="json"), dict(update)))
+
+
+def run_replay(plan: AblationPlan, ex: driver.Executor, hooks: Hooks) -> pd.DataFrame:
+    """The open-loop sweep; returns every trial with its point's knobs."""
+    points = replay_points(plan)
+    seeds = tuple(range(plan.replay.seed, plan.replay.seed + plan.replay.seeds))
+    results = ex.map(
+        "replay",
+        plan.work_dir,
+        "ablations-replay",
+        [replay.Params(task=p.task, seeds=seeds, sim=p.sim) for p in points],
+    )
+    frames = []
+    for p, r in zip(points, results, strict=True):
+        trials = pd.read_parquet(r.trials)
+        stats = replay_gap(trials)
+        stats |= {"k_ax": r.k_ax, "margin": r.margin, "demo_rate": r.demo_rate}
+        hooks.point_done("replay", p.name, p.swept(), stats, [r.trials])
+        frames.append(trials.assign(point=p.name, **p.swept()))
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
+def replay_table(trials: pd.DataFrame) -> pd.DataFrame:
+    """Per grid point: its knobs, rates with intervals, gap and mean margin."""
+    if trials.empty:
+        return pd.DataFrame()
+    rows = []
+    keys = ["point", "task", "axis", "stiffness_scale", "latency_ms", "seat_travel", "latch_force"]
+    for values, g in trials.groupby(keys, sort=False):
+        row = dict(zip(keys, values, strict=True))
+        row |= replay_gap(g)
+        row["k_ax"] = float(g["k_ax"].mean())
+        row["margin"] = float(g["margin"].mean())
+        row["demo_rate"] = float(g["demo"].mean())
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def run_mechanism(plan: AblationPlan, ex: driver.Executor, hooks: Hooks) -> pd.DataFrame:
+    """Learned State vs Command at each stiffness scale (paired trial seeds)."""
+    from csdw_core.report import paired_table
+
+    spec = plan.mechanism
+    rows = []
+    for s in spec.stiffness_scale:
+        sim = sim_at(plan.base.sim, spec.task, "stiffness_scale", s)
+        config = _with(plan.base, deep_merge(dict(spec.overrides), {"sim": sim.model_dump()}))
+        data = prepare(config, spec.task, ex)
+        trials = {
+            setting: learn(config, spec.task, setting, data, ex) for setting in ("state", "command")
+        }
+        table = arm_trials(trials, spec.task)
+        final = TASK_STAGES[spec.task][-1]
+        paired = paired_table(table, [spec.task], [("command", "state")])
+        row = paired[paired.stage == final].iloc[0]
+        seeds = tuple(range(plan.replay.seed, plan.replay.seed + plan.replay.seeds))
+        rep = ex.run(
+            "replay",
+            plan.work_dir,
+            "ablations-replay",
+            replay.Params(task=spec.task, seeds=seeds, sim=sim),
+        )
+        rates = arm_rates(table, spec.task)
+        rates = rates[rates.stage == final].set_index("arm")
+        metrics = {
+            "state_rate": float(rates.loc["state", "rate"]),
+            "command_rate": float(rates.loc["command", "rate"]),
+            "gap": float(row["diff"]),
+            "gap_low": float(row["ci_low"]),
+            "gap_high": float(row["ci_high"]),
+            "p": float(row["p"]),
+            "k_ax": rep.k_ax,
+            "margin": rep.margin,
+            "trials": float(row["pairs"]),
+        }
+        swept = {
+            "task": spec.task,
+            "stiffness_scale": s,
+            "episodes": config.source.episodes_for(spec.task),
+            "steps": config.train.steps,
+            "train_seeds": len(config.train.seeds),
+        }
+        hooks.point_done("mechanism", f"{spec.task} stiffness={s:g}", swept, metrics, [])
+        rows.append(swept | metrics)
+    return pd.DataFrame(rows)
+
+
+def run_weighting(
+    plan: AblationPlan,
+    ex: driver.Executor,
+    hooks: Hooks,
+    localised: Callable[[dict[str, dict[str, pd.DataFrame]]], None] | None = None,
+) -> tuple[dict[str, dict[str, pd.DataFrame]], dict[str, pd.DataFrame]]:
+    """Localisation of every variant on every task, then learned success of the trained ones.
+
+    ``localised(loc)`` is called between the two passes (the report is written
+    there, so the cheap part survives a run cut short in training).
+    """
+    from csdw_core.report import paired_table
+
+    spec = plan.weighting
+    base = plan.base
+    tasks = list(spec.tasks) or base.tasks()
+    arms = list(dict.fromkeys([DEFAULT_ARM, *spec.arms, *spec.learned_arms]))
+    learned_arms = (
+        list(dict.fromkeys([DEFAULT_ARM, *spec.learned_arms])) if spec.learned_arms else []
+    )
+
+    def config_of(name: str) -> PipelineConfig:
+        arm = ARMS[name]
+        scoring = base.scoring if arm.setting == "command" else arm.config(base.scoring)
+        return _with(base, {"scoring": scoring.model_dump(mode="json")})
+
+    loc: dict[str, dict[str, pd.DataFrame]] = {}
+    metrics: dict[str, dict[str, float]] = {a: {} for a in arms}
+    for task in tasks:
+        for name in arms:
+            if not _trains_weights(ARMS[name]):
+                continue
+            data = prepare(config_of(name), task, ex)
+            if data.phases is not None:
+                loc.setdefault(task, {})[name] = data.phases
+                metrics[name] |= _phase_metrics(task, data.phases)
+    for name in arms:
+        if metrics[name] and name not in learned_arms:
+            hooks.point_done("weighting", name, ARMS[name].params(base.scoring), metrics[name], [])
+    if localised is not None:
+        localised(loc)
+    learned: dict[str, dict[str, pd.DataFrame]] = {}
+    for task in spec.learned_tasks:
+        for name in learned_arms:
+            config = config_of(name)
+            data = prepare(config, task, ex)
+            learned.setdefault(task, {})[name] = learn(config, task, ARMS[name].setting, data, ex)
+    tables = {task: arm_trials(t, task) for task, t in learned.items()}
+    for task, table in tables.items():
+        rates = arm_rates(table, task)
+        paired = paired_table(table, [task], arm_comparisons(list(learned[task])))
+        for r in rates.itertuples():
+            metrics[r.arm] |= {
+                f"{task}/{r.stage}/rate": r.rate,
+                f"{task}/{r.stage}/ci_low": r.ci_low,
+                f"{task}/{r.stage}/ci_high": r.ci_high,
+            }
+        for r in paired[paired.b == DEFAULT_ARM].itertuples():
+            metrics[r.a] |= {
+                f"{task}/{r.stage}/diff_vs_default": r.diff,
+                f"{task}/{r.stage}/p": r.p,
+            }
+    for name in learned_arms:
+        if metrics[name]:
+            hooks.point_done("weighting", name, ARMS[name].params(base.scoring), metrics[name], [])
+    return loc, tables
+
+
+def _phase_metrics(task: str, table: pd.DataFrame) -> dict[str, float]:
+    out = {}
+    for r in table.itertuples():
+        if r.frames == 0:
+            continue
+        out[f"{task}/{r.phase}/extra_share"] = r.extra_weight_share
+        out[f"{task}/{r.phase}/auroc"] = r.auroc
+    return out
+
+
+def drive(plan: AblationPlan, ex: driver.Executor | None = None, hooks: Hooks | None = None):
+    """Run the three sweeps of ``plan``, writing the report after each; returns the report."""
+    ex = ex or InlineExecutor()
+    hooks = hooks or NoHooks()
+    from csdw_core import ablations_report
+
+    res = Results()
+    out = Path(plan.report_dir)
+    if replay_points(plan):
+        res.replay_trials = run_replay(plan, ex, hooks)
+        res.replay = replay_table(res.replay_trials)
+        ablations_report.write(plan, res, out)
+    if plan.weighting.arms or plan.weighting.learned_arms:
+
+        def localised(loc: dict[str, dict[str, pd.DataFrame]]) -> None:
+            res.localisation = loc
+            ablations_report.write(plan, res, out)
+
+        res.localisation, res.learned = run_weighting(plan, ex, hooks, localised)
+        ablations_report.write(plan, res, out)
+    if plan.mechanism.stiffness_scale:
+        res.mechanism = run_mechanism(plan, ex, hooks)
+    files = ablations_report.write(plan, res, out)
+    hooks.report_done(files)
+    return res, files
