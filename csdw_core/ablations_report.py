@@ -17,7 +17,7 @@ from csdw_core.constants import PHASES, TASK_STAGES
 from csdw_core.figures import serialised
 
 if TYPE_CHECKING:
-    from csdw_core.ablations import AblationPlan, Results
+    from csdw_core.ablations_stats import Results
 
 
 def _pct(x: float) -> str:
@@ -51,6 +51,17 @@ def _save(fig, out: Path) -> Path:
 # --------------------------------------------------------------------------- figures
 
 
+def _errorbar(
+    ax, x, df: pd.DataFrame, value: str, low: str | None = None, high: str | None = None, **kw
+):
+    """``ax.errorbar`` of column ``value`` with its interval columns (``<value>_low/_high``)."""
+    v = df[value].to_numpy(float)
+    lo = df[low or f"{value}_low"].to_numpy(float)
+    hi = df[high or f"{value}_high"].to_numpy(float)
+    err = np.clip(np.stack([v - lo, hi - v]), 0, None)
+    return ax.errorbar(np.asarray(x, dtype=float), v, yerr=err, **kw)
+
+
 @serialised
 def plot_gap_vs_margin(replay: pd.DataFrame, mechanism: pd.DataFrame, fit: dict, out: Path) -> Path:
     """Command - State success at full insertion against ``K_ax d / (F + f)``, with intervals."""
@@ -63,10 +74,11 @@ def plot_gap_vs_margin(replay: pd.DataFrame, mechanism: pd.DataFrame, fit: dict,
     markers = {"stiffness_scale": "o", "latency_ms": "s", "seat_travel": "^", "latch_force": "D"}
     colors = {"cable_insertion": "tab:blue", "connector_mating": "tab:orange"}
     for (task, axis), g in replay.groupby(["task", "axis"], sort=False):
-        ax.errorbar(
+        _errorbar(
+            ax,
             g["margin"],
-            g["gap"],
-            yerr=[g["gap"] - g["gap_low"], g["gap_high"] - g["gap"]],
+            g,
+            "gap",
             fmt=markers.get(axis, "o"),
             color=colors.get(task, "tab:gray"),
             alpha=0.8,
@@ -74,13 +86,11 @@ def plot_gap_vs_margin(replay: pd.DataFrame, mechanism: pd.DataFrame, fit: dict,
             label=f"replay {task.split('_')[0]}, {axis}",
         )
     if not mechanism.empty:
-        ax.errorbar(
+        _errorbar(
+            ax,
             mechanism["margin"],
-            mechanism["gap"],
-            yerr=[
-                mechanism["gap"] - mechanism["gap_low"],
-                mechanism["gap_high"] - mechanism["gap"],
-            ],
+            mechanism,
+            "gap",
             fmt="*",
             color="black",
             markersize=11,
@@ -116,13 +126,13 @@ def plot_replay_axes(replay: pd.DataFrame, out: Path) -> Path:
         g = replay[replay.axis == axis]
         for task, t in g.groupby("task", sort=False):
             for what, style in (("command", "-"), ("state", "--")):
-                ax.errorbar(
+                _errorbar(
+                    ax,
                     t[axis],
-                    t[f"{what}_rate"],
-                    yerr=[
-                        t[f"{what}_rate"] - t[f"{what}_low"],
-                        t[f"{what}_high"] - t[f"{what}_rate"],
-                    ],
+                    t,
+                    f"{what}_rate",
+                    f"{what}_low",
+                    f"{what}_high",
                     ls=style,
                     marker="o",
                     capsize=2,
@@ -146,7 +156,7 @@ def plot_weighting_success(rates: pd.DataFrame, out: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from csdw_core.ablations import ARMS, DEFAULT_ARM
+    from csdw_core.ablations_stats import ARMS, DEFAULT_ARM
 
     fig, axs = plt.subplots(1, 3, figsize=(11, 3.6))
     for task, t in rates.groupby("task", sort=False):
@@ -164,10 +174,13 @@ def plot_weighting_success(rates: pd.DataFrame, out: Path) -> Path:
             order = np.argsort(x)
             xs = np.array(x)[order]
             sel = final.loc[[names[i] for i in order]]
-            ax.errorbar(
+            _errorbar(
+                ax,
                 xs,
-                sel["rate"],
-                yerr=[sel["rate"] - sel["ci_low"], sel["ci_high"] - sel["rate"]],
+                sel,
+                "rate",
+                "ci_low",
+                "ci_high",
                 marker="o",
                 capsize=3,
                 label=task,
@@ -175,10 +188,13 @@ def plot_weighting_success(rates: pd.DataFrame, out: Path) -> Path:
             ax.set_xlabel(knob)
         others = [a for a in final.index if ARMS[a].group not in ("gamma", "percentile")]
         sel = final.loc[others]
-        axs[2].errorbar(
+        _errorbar(
+            axs[2],
             np.arange(len(others)),
-            sel["rate"],
-            yerr=[sel["rate"] - sel["ci_low"], sel["ci_high"] - sel["rate"]],
+            sel,
+            "rate",
+            "ci_low",
+            "ci_high",
             fmt="o",
             capsize=3,
             label=task,
@@ -329,7 +345,7 @@ def _localisation_lines(res: Results) -> list[str]:
 
 
 def _learned_lines(res: Results) -> list[str]:
-    from csdw_core.ablations import arm_comparisons, arm_rates
+    from csdw_core.ablations_stats import arm_comparisons, arm_rates
     from csdw_core.report import paired_table
 
     lines = ["## Weighting: learned success, paired with the default variant", ""]
@@ -375,9 +391,9 @@ def _learned_lines(res: Results) -> list[str]:
     return lines
 
 
-def write(plan: AblationPlan, res: Results, out: Path) -> list[Path]:
+def write(profile: str, res: Results, out: Path) -> list[Path]:
     """Figures and ``ablations.md`` (plus the tables as CSV) for whatever ``res`` holds."""
-    from csdw_core.ablations import arm_rates, fit_closing_margin
+    from csdw_core.ablations_stats import arm_rates, fit_closing_margin
     from csdw_core.io.atomic import atomic_path
     from csdw_core.phases import plot_phase_breakdown
 
@@ -410,7 +426,7 @@ def write(plan: AblationPlan, res: Results, out: Path) -> list[Path]:
             plot_weighting_success(rates, out / "weighting_success.png"),
         ]
     md = [
-        f"# Ablations ({plan.profile} profile)",
+        f"# Ablations ({profile} profile)",
         "",
         "Generated by `csdw_core.ablations_report` from the sweeps' tables; every number below "
         "is computed, none typed.",

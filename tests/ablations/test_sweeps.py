@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from csdw_core import ablations
+from csdw_core import ablations, ablations_stats
 from csdw_core.config import CsdwConfig
 from csdw_core.pipeline.stages import replay
 from csdw_core.sim.config import ArmConfig, SimConfig
@@ -59,21 +59,23 @@ def test_closing_margin_fit_recovers_a_known_threshold():
     rng = np.random.default_rng(0)
     m = np.exp(rng.uniform(np.log(0.1), np.log(5.0), size=400))
     p = 1 / (1 + np.exp(-6 * np.log(m / 1.5)))  # true m50 = 1.5
-    fit = ablations.fit_closing_margin(m, rng.random(400) < p)
+    fit = ablations_stats.fit_closing_margin(m, rng.random(400) < p)
     assert 1.3 < fit["m50"] < 1.7 and fit["slope"] > 0
-    step = ablations.fit_closing_margin(np.array([0.2, 0.5, 0.9, 1.2, 2.0]), np.array([0, 0, 0, 1, 1]))
+    step = ablations_stats.fit_closing_margin(
+        np.array([0.2, 0.5, 0.9, 1.2, 2.0]), np.array([0, 0, 0, 1, 1])
+    )
     assert step["below_all_fail"] == 0.9 and step["above_all_seat"] == 1.2
     assert 0.9 < step["m50"] < 1.2
 
 
 def test_weighting_arms_change_only_their_fields():
     base = CsdwConfig()
-    assert ablations.ARMS["gamma=2"].config(base).gamma == 2.0
-    without = ablations.ARMS["without C_r"].config(base).profile_weights
+    assert ablations_stats.ARMS["gamma=2"].config(base).gamma == 2.0
+    without = ablations_stats.ARMS["without C_r"].config(base).profile_weights
     assert without[0] == 0 and abs(sum(without) - 1) < 1e-12
-    literal = ablations.ARMS["literal"].config(base)
+    literal = ablations_stats.ARMS["literal"].config(base)
     assert literal.unresolved == "literal" and literal.gamma == base.gamma
-    assert ablations.ARMS["gamma=0"].setting == "command"
+    assert ablations_stats.ARMS["gamma=0"].setting == "command"
     # a variant switch added at its default leaves every published config hash unchanged
     assert CsdwConfig(channel_group="all").config_hash() == base.config_hash()
     assert CsdwConfig(channel_group="arms").config_hash() != base.config_hash()
@@ -153,7 +155,10 @@ def test_tiny_sweep_through_the_flow_logs_one_run_per_point(harness, tmp_path, m
     by_scale = {r.data.params["stiffness_scale"]: r for r in replays}
     assert set(by_scale) == {"0.5", "8.0"}
     for r in replays:
-        assert r.data.params["axis"] == "stiffness_scale" and r.data.params["task"] == "connector_mating"
+        assert (
+            r.data.params["axis"] == "stiffness_scale"
+            and r.data.params["task"] == "connector_mating"
+        )
         assert {"command_rate", "state_rate", "gap", "margin", "k_ax"} <= set(r.data.metrics)
     assert by_scale["8.0"].data.metrics["state_rate"] == 1.0
     assert by_scale["0.5"].data.metrics["state_rate"] == 0.0
