@@ -63,7 +63,9 @@ def _errorbar(
 
 
 @serialised
-def plot_gap_vs_margin(replay: pd.DataFrame, mechanism: pd.DataFrame, fit: dict, out: Path) -> Path:
+def plot_gap_vs_margin(
+    replay: pd.DataFrame, mechanism: pd.DataFrame, fits: dict[str, dict], out: Path
+) -> Path:
     """Command - State success at full insertion against ``K_ax d / (F + f)``, with intervals."""
     import matplotlib
 
@@ -98,10 +100,15 @@ def plot_gap_vs_margin(replay: pd.DataFrame, mechanism: pd.DataFrame, fit: dict,
             label="learned policies",
         )
     ax.axvline(1.0, color="gray", ls="--", lw=1, label="quasi-static prediction (m = 1)")
-    if math.isfinite(fit.get("m50", math.nan)):
-        ax.axvline(
-            fit["m50"], color="tab:red", ls=":", lw=1.5, label=f"fitted m50 = {fit['m50']:.2f}"
-        )
+    for task, fit in fits.items():
+        if math.isfinite(fit.get("m50", math.nan)):
+            ax.axvline(
+                fit["m50"],
+                color=colors.get(task, "tab:red"),
+                ls=":",
+                lw=1.5,
+                label=f"fitted m50, {task.split('_')[0]} = {fit['m50']:.2f}",
+            )
     ax.axhline(0.0, color="black", lw=0.6)
     ax.set_xscale("log")
     ax.set_xlabel("margin K_ax d / (F + f)")
@@ -211,7 +218,7 @@ def plot_weighting_success(rates: pd.DataFrame, out: Path) -> Path:
 # --------------------------------------------------------------------------- markdown
 
 
-def _mechanism_lines(res: Results, fit: dict) -> list[str]:
+def _mechanism_lines(res: Results, fits: dict[str, dict]) -> list[str]:
     rp = res.replay
     lines = ["## Mechanism: open-loop Command vs State replay", ""]
     if rp.empty:
@@ -229,21 +236,31 @@ def _mechanism_lines(res: Results, fit: dict) -> list[str]:
         )
     n = int(rp["trials"].iloc[0])
     above, below = rp[rp.margin > 1], rp[rp.margin <= 1]
-    seat_above = (above.state_rate > 0.5).sum()
-    seat_below = (below.state_rate > 0.5).sum()
     lines += [
         "",
-        f"{n} seeds per point; intervals: Wilson for rates, paired bootstrap for the gap.",
+        f"{n} seeds per point; intervals: Wilson for rates, paired bootstrap for the gap; "
+        "McNemar p per point, uncorrected.",
         "",
         f"- Quasi-static prediction: State replay seats the part iff the margin exceeds 1. "
-        f"Points with margin > 1: {len(above)}, of which State seats the part in more than half "
-        f"of the seeds at {seat_above}; points with margin <= 1: {len(below)}, of which "
-        f"{seat_below} have State seating in more than half.",
-        f"- Logistic fit of State replay success on log(margin) over all {len(res.replay_trials)} "
-        f"trials: half the State replays seat the part at margin m50 = {_num(fit['m50'])} "
-        f"(prediction 1.00); largest margin where no State replay seated: "
-        f"{_num(fit['below_all_fail'])}; smallest where every one did: {_num(fit['above_all_seat'])}.",
+        f"Of {len(above)} points with margin > 1, State seats the part in more than half of the "
+        f"seeds at {(above.state_rate > 0.5).sum()}; of {len(below)} points with margin <= 1, at "
+        f"{(below.state_rate > 0.5).sum()}.",
     ]
+    wrong = rp[(rp.margin <= 1) & (rp.state_rate > 0.5) | (rp.margin > 1) & (rp.state_rate < 0.5)]
+    if len(wrong):
+        pts = ", ".join(
+            f"{r.point} (margin {_num(r.margin)}, State {_pct(r.state_rate)})"
+            for r in wrong.itertuples()
+        )
+        lines.append(f"- Points where the prediction is wrong: {pts}.")
+    for task, fit in fits.items():
+        lines.append(
+            f"- Logistic fit of State replay success on log(margin), {task} "
+            f"({fit['trials']} trials): half the State replays seat the part at margin "
+            f"m50 = {_num(fit['m50'])} (prediction 1.00); every State replay with a margin up to "
+            f"{_num(fit['below_all_fail'])} failed and every one from "
+            f"{_num(fit['above_all_seat'])} on seated."
+        )
     cmd_fail = rp[rp.command_rate < 1]
     if len(cmd_fail):
         pts = ", ".join(f"{r.point} ({_pct(r.command_rate)})" for r in cmd_fail.itertuples())
@@ -400,13 +417,15 @@ def write(profile: str, res: Results, out: Path) -> list[Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     files: list[Path] = []
-    fit = {"m50": math.nan, "below_all_fail": math.nan, "above_all_seat": math.nan}
+    fits: dict[str, dict] = {}
     if not res.replay.empty:
         t = res.replay_trials
-        fit = fit_closing_margin(t["margin"].to_numpy(), t["state"].to_numpy())
+        for task, g in [*t.groupby("task", sort=False), ("all tasks", t)]:
+            fit = fit_closing_margin(g["margin"].to_numpy(), g["state"].to_numpy())
+            fits[str(task)] = fit | {"trials": len(g)}
         _csv(res.replay, out / "replay.csv")
         files += [out / "replay.csv", plot_replay_axes(res.replay, out / "replay_axes.png")]
-        files.append(plot_gap_vs_margin(res.replay, res.mechanism, fit, out / "gap_vs_margin.png"))
+        files.append(plot_gap_vs_margin(res.replay, res.mechanism, fits, out / "gap_vs_margin.png"))
     if not res.mechanism.empty:
         _csv(res.mechanism, out / "mechanism_learned.csv")
         files.append(out / "mechanism_learned.csv")
@@ -431,7 +450,7 @@ def write(profile: str, res: Results, out: Path) -> list[Path]:
         "Generated by `csdw_core.ablations_report` from the sweeps' tables; every number below "
         "is computed, none typed.",
         "",
-        *_mechanism_lines(res, fit),
+        *_mechanism_lines(res, fits),
         *_learned_mechanism_lines(res),
         *_localisation_lines(res),
         *_learned_lines(res),
