@@ -219,7 +219,7 @@ ABLATION_PROFILES: dict[str, dict[str, Any]] = {
         },
         "weighting": {
             "arms": list(_QUICK_ARMS),
-            "learned_arms": ["gamma=0", "gamma=2", "hybrid p60", "hybrid p90"],
+            "learned_arms": [a for a in ARMS if ARMS[a].group in ("gamma", "percentile")],
             "learned_tasks": ["cable_insertion"],
         },
     },

@@ -129,26 +129,36 @@ def plot_replay_axes(replay: pd.DataFrame, out: Path) -> Path:
 
     axes_names = list(dict.fromkeys(replay["axis"]))
     fig, axs = plt.subplots(1, len(axes_names), figsize=(3.4 * len(axes_names), 3.4), squeeze=False)
+    default = replay[(replay.axis == "stiffness_scale") & (replay.stiffness_scale == 1.0)]
+    styles = {"cable_insertion": ("o", 0.0), "connector_mating": ("s", 0.02)}
     for ax, axis in zip(axs[0], axes_names, strict=True):
         g = replay[replay.axis == axis]
+        if axis != "stiffness_scale":  # the default config is this knob's default value too
+            g = pd.concat([g, default.assign(axis=axis)])
         for task, t in g.groupby("task", sort=False):
+            t = t.sort_values(axis)
+            marker, dy = styles.get(task, ("^", 0.0))
             for what, style in (("command", "-"), ("state", "--")):
                 _errorbar(
                     ax,
                     t[axis],
-                    t,
+                    t.assign(**{f"{what}_rate": t[f"{what}_rate"] + dy}),
                     f"{what}_rate",
                     f"{what}_low",
                     f"{what}_high",
                     ls=style,
-                    marker="o",
+                    marker=marker,
+                    alpha=0.8,
                     capsize=2,
                     label=f"{what} {task.split('_')[0]}",
                 )
         ax.set_xlabel(axis)
-        ax.set_ylim(-0.05, 1.05)
-        if axis in ("stiffness_scale",):
+        ax.set_ylim(-0.05, 1.08)
+        if axis == "stiffness_scale":
             ax.set_xscale("log")
+            values = sorted(set(g[axis]))
+            ax.set_xticks(values, [f"{v:g}" for v in values])
+            ax.minorticks_off()
     axs[0][0].set_ylabel("replay success (full insertion)")
     axs[0][-1].legend(fontsize=7)
     fig.tight_layout()
