@@ -166,6 +166,45 @@ def plot_replay_axes(replay: pd.DataFrame, out: Path) -> Path:
 
 
 @serialised
+def plot_localisation(arms: dict[str, pd.DataFrame], task: str, out: Path) -> Path:
+    """One stacked bar per variant: its extra weight by ground-truth phase (frames first).
+
+    The number above each bar is the AUROC of ``w_t`` for constrained-contact frames;
+    gamma variants other than the default are left out (their shares equal the
+    default's, which the report checks). The term-alone variants are the per-term view.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [a for a in arms if not a.startswith("gamma=")]
+    first = arms[names[0]].set_index("phase")
+    cols = [("frames", first["frame_share"])] + [
+        (a, arms[a].set_index("phase")["extra_weight_share"]) for a in names
+    ]
+    colors = plt.get_cmap("tab10")
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.6 * len(cols) + 2.5), 4.2))
+    x = np.arange(len(cols))
+    bottom = np.zeros(len(cols))
+    for code, phase in enumerate(PHASES):
+        vals = np.array([float(v.get(phase, np.nan)) for _, v in cols])
+        vals = np.where(np.isfinite(vals), vals, 0.0)
+        ax.bar(x, 100 * vals, bottom=100 * bottom, color=colors(code), label=phase, width=0.8)
+        bottom += vals
+    for i, a in enumerate(names, start=1):
+        auc = float(arms[a].set_index("phase").loc["constrained_contact", "auroc"])
+        ax.text(i, 102, f"{auc:.2f}", ha="center", fontsize=7)
+    ax.set_xticks(x, [c for c, _ in cols], rotation=50, ha="right", fontsize=8)
+    ax.set_ylim(0, 110)
+    ax.set_ylabel("share of extra weight sum(w - 1) (%)")
+    ax.set_title(f"{task}: extra weight by phase (number: contact AUROC)", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0), title="phase")
+    fig.tight_layout()
+    return _save(fig, out)
+
+
+@serialised
 def plot_weighting_success(rates: pd.DataFrame, out: Path) -> Path:
     """Learned success (final stage) vs gamma and vs Hybrid percentile, hierarchical-bootstrap CIs."""
     import matplotlib
@@ -319,6 +358,7 @@ def _localisation_lines(res: Results) -> list[str]:
         "| Task | Variant | " + " | ".join(PHASES) + " | AUROC contact |",
         "|---|---|" + "---:|" * (len(PHASES) + 1),
     ]
+    notes: list[str] = []
     for task, arms in res.localisation.items():
         first = next(iter(arms.values())).set_index("phase")
         lines.append(
@@ -338,15 +378,25 @@ def _localisation_lines(res: Results) -> list[str]:
             for a, t in arms.items()
         }
         contact = {a: v for a, v in contact.items() if math.isfinite(v)}
+        auc = {a: t.set_index("phase").loc["constrained_contact", "auroc"] for a, t in arms.items()}
+        top = {
+            a: t.set_index("phase")["extra_weight_share"].idxmax()
+            for a, t in arms.items()
+            if t["extra_weight_share"].notna().any()
+        }
         if contact:
             best = max(contact, key=contact.get)
-            lines += [
-                "",
-                f"- {task}: the variant putting most extra weight on constrained contact is "
-                f"**{best}** ({_pct(contact[best])}; default {_pct(contact.get('default', math.nan))}, "
-                f"frames {_pct(first.loc['constrained_contact', 'frame_share'])}).",
-                "",
-            ]
+            best_auc = max(auc, key=auc.get)
+            holding = sorted(a for a, p in top.items() if p == "holding")
+            notes.append(
+                f"- {task}: most extra weight on constrained contact with **{best}** "
+                f"({_pct(contact[best])}; default {_pct(contact.get('default', math.nan))}; "
+                f"{_pct(first.loc['constrained_contact', 'frame_share'])} of frames); highest "
+                f"contact AUROC with **{best_auc}** ({_num(auc[best_auc], 3)}; default "
+                f"{_num(auc.get('default', math.nan), 3)}); holding gets the largest share of the "
+                f"extra weight in {len(holding)} of {len(top)} variants."
+            )
+    lines += ["", *notes, ""]
     diffs = [
         float(
             np.nanmax(
@@ -422,7 +472,6 @@ def write(profile: str, res: Results, out: Path) -> list[Path]:
     """Figures and ``ablations.md`` (plus the tables as CSV) for whatever ``res`` holds."""
     from csdw_core.ablations_stats import arm_rates, fit_closing_margin
     from csdw_core.io.atomic import atomic_path
-    from csdw_core.phases import plot_phase_breakdown
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -440,7 +489,7 @@ def write(profile: str, res: Results, out: Path) -> list[Path]:
         _csv(res.mechanism, out / "mechanism_learned.csv")
         files.append(out / "mechanism_learned.csv")
     for task, arms in res.localisation.items():
-        files.append(plot_phase_breakdown(arms, out / f"localisation_{task}.png"))
+        files.append(plot_localisation(arms, task, out / f"localisation_{task}.png"))
         _csv(
             pd.concat([t.assign(arm=a) for a, t in arms.items()]), out / f"localisation_{task}.csv"
         )
