@@ -557,72 +557,93 @@ def run_mechanism(plan: AblationPlan, ex: driver.Executor, hooks: Hooks) -> pd.D
     return pd.DataFrame(rows)
 
 
-def run_weighting(
-    plan: AblationPlan,
-    ex: driver.Executor,
-    hooks: Hooks,
-    localised: Callable[[dict[str, dict[str, pd.DataFrame]]], None] | None = None,
-) -> tuple[dict[str, dict[str, pd.DataFrame]], dict[str, pd.DataFrame]]:
-    """Localisation of every variant on every task, then learned success of the trained ones.
+def _arm_config(base: PipelineConfig, name: str) -> PipelineConfig:
+    """``base`` with variant ``name``'s scoring (the Command setting keeps the default's)."""
+    arm = ARMS[name]
+    scoring = base.scoring if arm.setting == "command" else arm.config(base.scoring)
+    return _with(base, {"scoring": scoring.model_dump(mode="json")})
 
-    ``localised(loc)`` is called between the two passes (the report is written
-    there, so the cheap part survives a run cut short in training).
-    """
-    from csdw_core.report import paired_table
 
+def _weighting_arms(plan: AblationPlan) -> tuple[list[str], list[str]]:
+    """(every variant of the sweep, the learned ones), ``default`` first in both."""
     spec = plan.weighting
-    base = plan.base
-    tasks = list(spec.tasks) or base.tasks()
     arms = list(dict.fromkeys([DEFAULT_ARM, *spec.arms, *spec.learned_arms]))
-    learned_arms = (
-        list(dict.fromkeys([DEFAULT_ARM, *spec.learned_arms])) if spec.learned_arms else []
-    )
+    learned = list(dict.fromkeys([DEFAULT_ARM, *spec.learned_arms])) if spec.learned_arms else []
+    return arms, learned
 
-    def config_of(name: str) -> PipelineConfig:
-        arm = ARMS[name]
-        scoring = base.scoring if arm.setting == "command" else arm.config(base.scoring)
-        return _with(base, {"scoring": scoring.model_dump(mode="json")})
 
+def run_localisation(
+    plan: AblationPlan, ex: driver.Executor, hooks: Hooks
+) -> tuple[dict[str, dict[str, pd.DataFrame]], dict[str, dict[str, float]]]:
+    """Every weighted variant's breakdown by ground-truth phase on every task.
+
+    Returns ``task -> variant -> table`` and the per-variant metrics (variants that
+    are not trained are logged here; the learned ones after training).
+    """
+    arms, learned_arms = _weighting_arms(plan)
+    tasks = list(plan.weighting.tasks) or plan.base.tasks()
     loc: dict[str, dict[str, pd.DataFrame]] = {}
     metrics: dict[str, dict[str, float]] = {a: {} for a in arms}
     for task in tasks:
         for name in arms:
             if not _trains_weights(ARMS[name]):
                 continue
-            data = prepare(config_of(name), task, ex)
+            data = prepare(_arm_config(plan.base, name), task, ex)
             if data.phases is not None:
                 loc.setdefault(task, {})[name] = data.phases
                 metrics[name] |= _phase_metrics(task, data.phases)
     for name in arms:
         if metrics[name] and name not in learned_arms:
-            hooks.point_done("weighting", name, ARMS[name].params(base.scoring), metrics[name], [])
-    if localised is not None:
-        localised(loc)
+            hooks.point_done(
+                "weighting", name, ARMS[name].params(plan.base.scoring), metrics[name], []
+            )
+    return loc, metrics
+
+
+def run_learned(
+    plan: AblationPlan,
+    ex: driver.Executor,
+    hooks: Hooks,
+    metrics: dict[str, dict[str, float]],
+    done: Callable[[dict[str, pd.DataFrame]], None] | None = None,
+) -> dict[str, pd.DataFrame]:
+    """Learned success of the trained variants, paired with ``default`` (same seeds and trials).
+
+    ``done(tables)`` is called after each variant (the report is rewritten there).
+    """
+    from csdw_core.report import paired_table
+
+    _, learned_arms = _weighting_arms(plan)
     learned: dict[str, dict[str, pd.DataFrame]] = {}
-    for task in spec.learned_tasks:
+    for task in plan.weighting.learned_tasks:
         for name in learned_arms:
-            config = config_of(name)
+            config = _arm_config(plan.base, name)
             data = prepare(config, task, ex)
             learned.setdefault(task, {})[name] = learn(config, task, ARMS[name].setting, data, ex)
+            if done is not None:
+                done({t: arm_trials(v, t) for t, v in learned.items()})
     tables = {task: arm_trials(t, task) for task, t in learned.items()}
     for task, table in tables.items():
         rates = arm_rates(table, task)
         paired = paired_table(table, [task], arm_comparisons(list(learned[task])))
         for r in rates.itertuples():
+            metrics.setdefault(r.arm, {})
             metrics[r.arm] |= {
                 f"{task}/{r.stage}/rate": r.rate,
                 f"{task}/{r.stage}/ci_low": r.ci_low,
                 f"{task}/{r.stage}/ci_high": r.ci_high,
             }
-        for r in paired[paired.b == DEFAULT_ARM].itertuples():
+        for r in paired[paired.b == DEFAULT_ARM].itertuples() if not paired.empty else ():
             metrics[r.a] |= {
                 f"{task}/{r.stage}/diff_vs_default": r.diff,
                 f"{task}/{r.stage}/p": r.p,
             }
     for name in learned_arms:
-        if metrics[name]:
-            hooks.point_done("weighting", name, ARMS[name].params(base.scoring), metrics[name], [])
-    return loc, tables
+        if metrics.get(name):
+            hooks.point_done(
+                "weighting", name, ARMS[name].params(plan.base.scoring), metrics[name], []
+            )
+    return tables
 
 
 def _phase_metrics(task: str, table: pd.DataFrame) -> dict[str, float]:
@@ -636,27 +657,40 @@ def _phase_metrics(task: str, table: pd.DataFrame) -> dict[str, float]:
 
 
 def drive(plan: AblationPlan, ex: driver.Executor | None = None, hooks: Hooks | None = None):
-    """Run the three sweeps of ``plan``, writing the report after each; returns the report."""
+    """Run the sweeps of ``plan`` cheapest first, rewriting the report after each step.
+
+    Order: open-loop replays, localisation of every variant, learned State vs
+    Command along the stiffness axis, learned weighting variants. Returns the
+    results and the report's files.
+    """
     ex = ex or InlineExecutor()
     hooks = hooks or NoHooks()
     from csdw_core import ablations_report
 
     res = Results()
     out = Path(plan.report_dir)
+
+    def write() -> list[Path]:
+        return ablations_report.write(plan.profile, res, out)
+
     if replay_points(plan):
         res.replay_trials = run_replay(plan, ex, hooks)
         res.replay = replay_table(res.replay_trials)
-        ablations_report.write(plan.profile, res, out)
+        write()
+    metrics: dict[str, dict[str, float]] = {}
     if plan.weighting.arms or plan.weighting.learned_arms:
-
-        def localised(loc: dict[str, dict[str, pd.DataFrame]]) -> None:
-            res.localisation = loc
-            ablations_report.write(plan.profile, res, out)
-
-        res.localisation, res.learned = run_weighting(plan, ex, hooks, localised)
-        ablations_report.write(plan.profile, res, out)
+        res.localisation, metrics = run_localisation(plan, ex, hooks)
+        write()
     if plan.mechanism.stiffness_scale:
         res.mechanism = run_mechanism(plan, ex, hooks)
-    files = ablations_report.write(plan.profile, res, out)
+        write()
+    if plan.weighting.learned_arms:
+
+        def learned(tables: dict[str, pd.DataFrame]) -> None:
+            res.learned = tables
+            write()
+
+        res.learned = run_learned(plan, ex, hooks, metrics, learned)
+    files = write()
     hooks.report_done(files)
     return res, files

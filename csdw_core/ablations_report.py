@@ -442,6 +442,9 @@ def _learned_lines(res: Results) -> list[str]:
             lines.append(f"| {arm} | " + " | ".join(cells) + " |")
         arms = list(dict.fromkeys(table["setting"]))
         paired = paired_table(table, [task], arm_comparisons(arms))
+        if paired.empty:
+            lines += ["", "No paired comparison yet (only the default variant is trained).", ""]
+            continue
         lines += [
             "",
             "| a | b | stage | a - b [95% CI] | only a | only b | p | p (Holm) | supported |",
