@@ -508,8 +508,16 @@ def replay_table(trials: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def run_mechanism(plan: AblationPlan, ex: driver.Executor, hooks: Hooks) -> pd.DataFrame:
-    """Learned State vs Command at each stiffness scale (paired trial seeds)."""
+def run_mechanism(
+    plan: AblationPlan,
+    ex: driver.Executor,
+    hooks: Hooks,
+    done: Callable[[pd.DataFrame], None] | None = None,
+) -> pd.DataFrame:
+    """Learned State vs Command at each stiffness scale (paired trial seeds).
+
+    ``done(table)`` is called after each stiffness point (the report is rewritten there).
+    """
     from csdw_core.report import paired_table
 
     spec = plan.mechanism
@@ -554,6 +562,8 @@ def run_mechanism(plan: AblationPlan, ex: driver.Executor, hooks: Hooks) -> pd.D
         }
         hooks.point_done("mechanism", f"{spec.task} stiffness={s:g}", swept, metrics, [])
         rows.append(swept | metrics)
+        if done is not None:
+            done(pd.DataFrame(rows))
     return pd.DataFrame(rows)
 
 
@@ -682,8 +692,12 @@ def drive(plan: AblationPlan, ex: driver.Executor | None = None, hooks: Hooks | 
         res.localisation, metrics = run_localisation(plan, ex, hooks)
         write()
     if plan.mechanism.stiffness_scale:
-        res.mechanism = run_mechanism(plan, ex, hooks)
-        write()
+
+        def mechanism(table: pd.DataFrame) -> None:
+            res.mechanism = table
+            write()
+
+        res.mechanism = run_mechanism(plan, ex, hooks, mechanism)
     if plan.weighting.learned_arms:
 
         def learned(tables: dict[str, pd.DataFrame]) -> None:
