@@ -74,7 +74,7 @@ reproduce-table1: $(STAMP)  ## Table 1 in simulation: PROFILE=quick (default, < 
 	cp reports/table1-$(PROFILE)/table.md reports/table1.md
 	cp reports/table1-$(PROFILE)/table.csv reports/table1.csv
 
-ablations: $(STAMP)  ## the controlled sweeps (mechanism, weighting): PROFILE=tiny|quick|full (quick: < 60 min), report in reports/ablations
+ablations: $(STAMP)  ## the controlled sweeps (mechanism, weighting): PROFILE=tiny|quick|full, report in reports/ablations (timings: BENCHMARKS.md)
 	$(BIN)/python -m flows.ablations --profile $(PROFILE)
 
 schemas: $(STAMP)  ## regenerate schemas/*.json from the pydantic models
