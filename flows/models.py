@@ -35,6 +35,8 @@ from mlflow.entities import Dataset, DatasetInput, InputTag
 from mlflow.models import infer_signature
 from mlflow.tracking import MlflowClient
 
+from flows.tracking import log_inputs
+
 MODEL_ARTIFACT = "policy_model"
 """Artifact path of the logged model inside its run."""
 LEROBOT_ARTIFACT = "lerobot_policy"
@@ -155,8 +157,8 @@ def log_policy_model(
         source_type="local",
         source=json.dumps({"uri": dataset_source or dataset_name}),
     )
-    client.log_inputs(
-        run_id, datasets=[DatasetInput(dataset, tags=[InputTag("mlflow.data.context", "training")])]
+    log_inputs(
+        client, run_id, [DatasetInput(dataset, tags=[InputTag("mlflow.data.context", "training")])]
     )
     client.set_tag(run_id, "csdw.model_uri", f"runs:/{run_id}/{MODEL_ARTIFACT}")
     return f"runs:/{run_id}/{MODEL_ARTIFACT}"
@@ -207,9 +209,12 @@ def register_best(tracker, task: str, runs_with_rates: Sequence[RunRate | tuple[
     try:
         client.get_registered_model(name)
     except mlflow.exceptions.MlflowException:
-        client.create_registered_model(
-            name, description=f"CSDW flow-matching policy for {task}: best setting by success"
-        )
+        try:
+            client.create_registered_model(
+                name, description=f"CSDW flow-matching policy for {task}: best setting by success"
+            )
+        except mlflow.exceptions.MlflowException:  # another flow run created it meanwhile
+            client.get_registered_model(name)
     tags: dict[str, Any] = {
         "task": task,
         "setting": best.setting,

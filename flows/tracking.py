@@ -181,9 +181,35 @@ class Tracker:
         from mlflow.entities import Dataset, DatasetInput, InputTag
 
         ds = Dataset(name=name, digest=digest[:36], source_type="local", source=source)
-        self.client.log_inputs(
-            run_id, datasets=[DatasetInput(ds, tags=[InputTag("mlflow.data.context", context)])]
+        log_inputs(
+            self.client,
+            run_id,
+            [DatasetInput(ds, tags=[InputTag("mlflow.data.context", context)])],
         )
+
+
+_DUPLICATE_KEY = ("duplicate key", "UniqueViolation", "UNIQUE constraint failed")
+
+
+def log_inputs(client: MlflowClient, run_id: str, datasets: list, attempts: int = 4) -> None:
+    """``client.log_inputs``, retried when two runs created the same dataset at once.
+
+    The tracking server gets-or-creates a dataset row keyed by (experiment, name,
+    digest) without a lock: two flow runs logging the same dataset at the same moment
+    (two runs of one config on a team server) can both try the insert, and the loser
+    gets a unique-key violation from Postgres or sqlite. On retry the row exists and
+    the server links it; any other error is raised at once.
+    """
+    from mlflow.exceptions import MlflowException
+
+    for attempt in range(attempts):
+        try:
+            client.log_inputs(run_id, datasets=datasets)
+            return
+        except MlflowException as err:
+            if attempt == attempts - 1 or not any(k in str(err) for k in _DUPLICATE_KEY):
+                raise
+            time.sleep(0.2 * (attempt + 1))
 
 
 def _param_value(v: Any) -> str:
