@@ -35,7 +35,7 @@ from mlflow.entities import Dataset, DatasetInput, InputTag
 from mlflow.models import infer_signature
 from mlflow.tracking import MlflowClient
 
-from flows.tracking import log_inputs
+from flows.tracking import log_inputs, retry_duplicate
 
 MODEL_ARTIFACT = "policy_model"
 """Artifact path of the logged model inside its run."""
@@ -222,5 +222,6 @@ def register_best(tracker, task: str, runs_with_rates: Sequence[RunRate | tuple[
         "setting_mean_rate": f"{means[best_setting]:.6g}",
     }
     mv = client.create_model_version(name, source=source, run_id=best.run_id, tags=tags)
-    client.set_registered_model_alias(name, BEST_ALIAS, mv.version)
+    # an upsert on the server, but two flow runs finishing at once can race on its insert
+    retry_duplicate(client.set_registered_model_alias, name, BEST_ALIAS, mv.version)
     return mv

@@ -200,16 +200,25 @@ def log_inputs(client: MlflowClient, run_id: str, datasets: list, attempts: int 
     gets a unique-key violation from Postgres or sqlite. On retry the row exists and
     the server links it; any other error is raised at once.
     """
+    retry_duplicate(client.log_inputs, run_id, datasets=datasets, attempts=attempts)
+
+
+def retry_duplicate(fn: Any, *args: Any, attempts: int = 4, **kwargs: Any) -> Any:
+    """``fn(*args, **kwargs)``, retried while the server reports a unique-key race.
+
+    For the tracking server's get-or-create and upsert calls (dataset inputs, a
+    registered model's alias) that two concurrent flow runs can make at once.
+    """
     from mlflow.exceptions import MlflowException
 
     for attempt in range(attempts):
         try:
-            client.log_inputs(run_id, datasets=datasets)
-            return
+            return fn(*args, **kwargs)
         except MlflowException as err:
             if attempt == attempts - 1 or not any(k in str(err) for k in _DUPLICATE_KEY):
                 raise
             time.sleep(0.2 * (attempt + 1))
+    return None
 
 
 def _param_value(v: Any) -> str:

@@ -43,3 +43,19 @@ def test_other_errors_and_a_lasting_violation_are_raised():
     with pytest.raises(MlflowException, match="UNIQUE"):
         log_inputs(client, "run", [], attempts=4)
     assert client.calls == 4
+
+
+def test_a_racing_alias_upsert_is_retried():
+    from flows.tracking import retry_duplicate
+
+    calls = []
+
+    def set_alias(name, alias, version):
+        calls.append((name, alias, version))
+        if len(calls) == 1:
+            raise MlflowException(
+                'duplicate key value violates unique constraint "registered_model_alias_pk"'
+            )
+
+    retry_duplicate(set_alias, "csdw-package_transfer", "best", 2)
+    assert calls == [("csdw-package_transfer", "best", 2)] * 2
