@@ -214,7 +214,25 @@ def _wait_for(pred, proc: subprocess.Popen, what: str, timeout: float = 600):
     pytest.fail(f"timed out waiting for {what}")
 
 
-def _kill_at_gate(worker_pid: int, proc: subprocess.Popen, gate: Path) -> tuple[str, int, int]:
+def _named_task_runs(env: dict, flow_run_id: str, name: str) -> list[dict]:
+    """Task runs called ``name`` in ``flow_run_id`` and its subflows."""
+    sub_ids = sorted(_subflow_ids(env, flow_run_id) | {flow_run_id})
+    return _api(
+        env,
+        "POST",
+        "/task_runs/filter",
+        {"flow_runs": {"id": {"any_": sub_ids}}, "task_runs": {"name": {"any_": [name]}}},
+    )
+
+
+def _running_states(env: dict, task_run_id: str) -> int:
+    states = _api(env, "GET", f"/task_run_states/?task_run_id={task_run_id}")
+    return sum(s["type"] == "RUNNING" for s in states)
+
+
+def _kill_at_gate(
+    env: dict, worker_pid: int, proc: subprocess.Popen, gate: Path
+) -> tuple[str, int, int]:
     """Kill the Dask worker process that holds the gated training task run, then release its rerun.
 
     The flow run's first ``train`` task run waits at the gate (``flows.pipeline.stage_gate``)
@@ -233,6 +251,15 @@ def _kill_at_gate(worker_pid: int, proc: subprocess.Popen, gate: Path) -> tuple[
             break
     run_id = _flow_run_id("".join(lines))
     first = _wait_for(lambda: _attempts(gate)[:1], proc, "a train task run at the gate")[0]
+    # Task run states reach the API as events the worker's client sends in the background:
+    # kill before the server has recorded RUNNING and the first attempt leaves no trace.
+    label = (gate / "claimed").read_text()
+    _wait_for(
+        lambda: any(t["state_type"] == "RUNNING" for t in _named_task_runs(env, run_id, label)),
+        proc,
+        f"the API to record {label!r} as RUNNING",
+        timeout=120,
+    )
     flow_proc = _flow_run_process(worker_pid, run_id)
     assert flow_proc is not None, "no process of the flow run under the Prefect worker"
     assert first in _dask_workers(flow_proc.pid), (
@@ -272,7 +299,7 @@ def test_deployment_runs_on_the_team_stack(stack, tmp_path):
     t0 = time.monotonic()
     clean = _start_run(env, _config(tmp_path / "clean"))
     victim_run = _start_run(env, _config(tmp_path / "killed"), gate)
-    killed_id, killed, rerun_pid = _kill_at_gate(worker_pid, victim_run, gate)
+    killed_id, killed, rerun_pid = _kill_at_gate(env, worker_pid, victim_run, gate)
     out_clean, _ = clean.communicate(timeout=660)
     out_killed, _ = victim_run.communicate(timeout=660)
     runs_s = time.monotonic() - t0
@@ -310,13 +337,19 @@ def test_deployment_runs_on_the_team_stack(stack, tmp_path):
         assert any(k.startswith(ckpt) and k.endswith(".safetensors") for k in keys), r
 
     # The killed worker's task ran again (a second RUNNING state) and the outcomes agree.
-    sub_ids = sorted(_subflow_ids(env, killed_id))
-    reran = []
-    for t in _api(env, "POST", "/task_runs/filter", {"flow_runs": {"id": {"any_": sub_ids}}}):
-        states = _api(env, "GET", f"/task_run_states/?task_run_id={t['id']}")
-        if sum(s["type"] == "RUNNING" for s in states) >= 2:
-            reran.append(t["name"])
-    assert reran, "the killed worker's task was not run again"
+    # The rerun's states are events too; the recorder may still be writing them.
+    label = (gate / "claimed").read_text()
+    deadline = time.monotonic() + 60
+    while True:
+        reran = [
+            t["name"]
+            for t in _named_task_runs(env, killed_id, label)
+            if _running_states(env, t["id"]) >= 2
+        ]
+        if reran or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
+    assert reran, f"the killed worker's task {label!r} was not run again"
     a = pd.read_parquet(tmp_path / "clean" / "report" / "trials.parquet")
     b = pd.read_parquet(tmp_path / "killed" / "report" / "trials.parquet")
     pd.testing.assert_frame_equal(a, b)  # outcomes only: wall times live in eval.json
