@@ -37,7 +37,6 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pydantic
 
@@ -87,6 +86,28 @@ def feature_names(feature: dict[str, Any], key: str | None = None) -> list[str]:
             field=key,
         )
     return names
+
+
+def read_parquet(path: Path, columns: Sequence[str] | None = None) -> pa.Table:
+    """The ``columns`` (all if None) of the parquet file ``path``, in that order.
+
+    ``pq.ParquetFile`` rather than ``pq.read_table``: the latter goes through
+    ``pyarrow.dataset``, whose import (it pulls in pandas) was about a quarter of
+    ``csdw calibrate``'s fixed cost, and builds a dataset per file read. Unlike
+    ``ParquetFile.read``, which silently drops a column it does not find (and selects
+    by dotted prefix), a missing column raises ``KeyError`` naming it.
+    """
+    f = pq.ParquetFile(path)
+    try:
+        if columns is None:
+            return f.read()
+        names = f.schema_arrow.names
+        missing = [c for c in columns if c not in names]
+        if missing:
+            raise KeyError(f"no column {missing} in the file (it has {names})")
+        return f.read(columns=list(columns)).select(list(columns))
+    finally:
+        f.close()
 
 
 @dataclass
@@ -290,7 +311,7 @@ def _read_v30(root: Path, raw: dict) -> DatasetInfo:
     for mf in files_meta:
         inside_root(root, str(mf.relative_to(root)), file=mf, field="meta/episodes")
         try:
-            table = pq.read_table(mf, columns=list(_V30_EPISODE_COLUMNS))
+            table = read_parquet(mf, list(_V30_EPISODE_COLUMNS))
         except (pa.ArrowInvalid, OSError, KeyError) as exc:
             raise DatasetError(f"cannot read episode metadata: {exc}", file=mf) from exc
         cols = {c: table.column(c).to_pylist() for c in _V30_EPISODE_COLUMNS}
@@ -311,7 +332,7 @@ def _read_v30(root: Path, raw: dict) -> DatasetInfo:
     tasks_file = root / "meta" / "tasks.parquet"
     if tasks_file.is_file():
         try:
-            t = pq.read_table(tasks_file)
+            t = read_parquet(tasks_file)
         except (pa.ArrowInvalid, OSError) as exc:
             raise DatasetError(f"cannot read tasks: {exc}", file=tasks_file) from exc
         if "task_index" in t.column_names and "task" in t.column_names:
@@ -508,12 +529,15 @@ def iter_episode_frames(
         if not path.is_file():
             raise DatasetError("data file is missing", file=path, episode=eps[0])
         try:
-            table = pq.read_table(path, columns=columns)
+            table = read_parquet(path, columns)
         except (pa.ArrowInvalid, OSError, KeyError) as exc:
             raise DatasetError(f"cannot read data file: {exc}", file=path, episode=eps[0]) from exc
-        ep_col = table.column(EPISODE_INDEX)
+        # numpy, not ``table.filter(pc.equal(...))``: pyarrow's filter on a table imports
+        # pandas (about a fifth of calibrate's start-up) and copies every column.
+        ep_values = table.column(EPISODE_INDEX).to_numpy()
         for ep in eps:
-            sub = table.filter(pc.equal(ep_col, ep))
+            rows = np.flatnonzero(ep_values == ep)
+            sub = table if rows.size == table.num_rows else table.take(rows)
             n = sub.num_rows
             if n != info.episode_lengths[ep]:
                 raise DatasetError(

@@ -99,10 +99,11 @@ def _image_blobs(path: Path, key: str, episode: int, num_frames: int) -> list[by
     """The encoded image of each frame of ``episode`` (an ``image`` feature stored in the parquet)."""
     import pyarrow as pa
     import pyarrow.compute as pc
-    import pyarrow.parquet as pq
+
+    from csdw_core.io.lerobot_io import read_parquet
 
     try:
-        table = pq.read_table(path, columns=[key, EPISODE_INDEX, FRAME_INDEX])
+        table = read_parquet(path, [key, EPISODE_INDEX, FRAME_INDEX])
     except (pa.ArrowInvalid, OSError, KeyError) as exc:
         raise DatasetError(f"cannot read camera column: {exc}", file=path, field=key) from exc
     sub = table.filter(pc.equal(table.column(EPISODE_INDEX), episode))

@@ -24,12 +24,12 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 import torch
 import torch.nn.functional as F
 
 from csdw_core.constants import EPISODE_INDEX, FRAME_INDEX, TIMESTAMP
 from csdw_core.errors import DatasetError
+from csdw_core.io.lerobot_io import read_parquet
 
 
 def resize_frames(frames: np.ndarray | torch.Tensor, size: int) -> np.ndarray:
@@ -73,7 +73,7 @@ def _decode_image(value: dict | None, *, file: Path, episode: int, key: str) -> 
 
 def _image_frames(path: Path, key: str, ep: int, size: int) -> np.ndarray:
     try:
-        table = pq.read_table(path, columns=[key, EPISODE_INDEX, FRAME_INDEX])
+        table = read_parquet(path, [key, EPISODE_INDEX, FRAME_INDEX])
     except (pa.ArrowInvalid, OSError, KeyError) as exc:
         raise DatasetError(f"cannot read {key}: {exc}", file=path, episode=ep, field=key) from exc
     sub = table.filter(pc.equal(table.column(EPISODE_INDEX), ep))

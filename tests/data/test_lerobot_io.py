@@ -17,6 +17,7 @@ from csdw_core.io.lerobot_io import (
     paired_episodes,
     parse_episode_spec,
     read_info,
+    read_parquet,
 )
 
 NAMES = ["left_waist", "left_elbow", "left_gripper"]
@@ -265,3 +266,41 @@ def test_parse_episode_spec_rejects(spec):
     with pytest.raises(ConfigError) as err:
         parse_episode_spec(spec, range(10))
     assert err.value.field == "--episodes"
+
+
+def test_read_parquet_selects_exactly_and_refuses_missing_columns(tmp_path):
+    """``ParquetFile.read`` drops unknown columns silently and selects by dotted prefix:
+    ``read_parquet`` returns the columns asked for, in that order, or raises naming them."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = tmp_path / "f.parquet"
+    pq.write_table(
+        pa.table(
+            {
+                "observation.state": [[1.0, 2.0], [3.0, 4.0]],
+                "observation.state.extra": [[9.0], [9.0]],
+                "episode_index": [0, 0],
+            }
+        ),
+        path,
+    )
+    got = read_parquet(path, ["episode_index", "observation.state"])
+    assert got.column_names == ["episode_index", "observation.state"]
+    assert got.column("observation.state").to_pylist() == [[1.0, 2.0], [3.0, 4.0]]
+    assert read_parquet(path).num_columns == 3
+    with pytest.raises(KeyError, match="action"):
+        read_parquet(path, ["action", "episode_index"])
+
+
+def test_data_file_without_a_column_names_file_and_episode(tmp_path, v3_dataset):
+    import pyarrow.parquet as pq
+
+    root = tmp_path / "ds"
+    shutil.copytree(v3_dataset[0], root)
+    data = sorted((root / "data").rglob("*.parquet"))[0]
+    table = pq.read_table(data)
+    pq.write_table(table.drop_columns(["action"]), data)
+    with pytest.raises(DatasetError, match="action") as err:
+        list(iter_episode_frames(root, ["action"]))
+    assert err.value.file == str(data) and err.value.episode is not None
