@@ -17,17 +17,19 @@ hours lerobot's frame-by-frame writer would), at each size:
   1-episode dataset (:data:`BASE_EPISODES`), and beside each raw per-frame figure the
   marginal one net of it, ``(cpu(n) - cpu(1)) / (frames(n) - frames(1))``.
 
-Each command runs :data:`REPEATS` times at sizes up to 100 episodes (interleaved:
-calibrate, score, stream-score, then again), once above; the least CPU time is kept.
+Each command runs :data:`REPEATS` times at 1, 10 and 100 episodes (interleaved:
+calibrate, score, stream-score, then again), once above; the least CPU time is kept
+(the median is reported beside it).
 
 At the largest size up to 1,000 episodes, the calibration is also compared with
 the previous one that held every value (``tests/core/calibration_reference.py``)
 on the same episodes: largest weight difference on 20 episodes.
 
 Run: ``python -m benchmarks calibrate_score [--quick]``; sizes by
-``CSDW_BENCH_SIZES=10,100,1000,5000`` (default 10,100,1000; quick: 10,100). Above
-``CSDW_BENCH_CLI_SCORE_MAX`` episodes (default 1,000) today's ``csdw score``,
-which holds the whole weights table, is not run (only ``stream-score``).
+``CSDW_BENCH_SIZES=10,100,1000,5000`` (default 10,100,1000; quick: 10,100). ``csdw
+score`` streams its weights too (its output is checked equal to stream-score's), so it
+runs at every size; ``CSDW_BENCH_CLI_SCORE_MAX`` caps it if wanted. The acceptance
+figure is calibrate + ``csdw score`` net per frame (stream-score's where score was capped).
 """
 
 from __future__ import annotations
@@ -52,9 +54,10 @@ DISTINCT = 50
 TARGET_RSS_MB = 500
 BASE_EPISODES = 1
 """The fixed-cost baseline: the same commands on a dataset of this many episodes."""
-REPEATS = 3
-"""Repeats (best CPU time kept) at sizes up to :data:`REPEAT_MAX` episodes."""
-REPEAT_MAX = 100
+REPEATS = {BASE_EPISODES: 9, 10: 9, 100: 3}
+"""Repeats (least CPU time kept) by size; once above 100 episodes. The fixed cost and the
+10-episode row are differences of about 0.1 s of work against 0.8 s of start-up whose
+run-to-run spread is 0.05-0.1 s: nine repeats each keep that noise out of the net figure."""
 COMMANDS = ("calibrate", "score", "stream_score")
 _RUSAGE = (
     "import resource, subprocess, sys, time; t = time.perf_counter(); "
@@ -208,7 +211,10 @@ def _compare_reference(root: Path, calib_path: Path, num_eps: int) -> dict:
 
 def _best(runs: list[dict]) -> dict:
     best = min(runs, key=lambda r: r["cpu_s"])
-    return {**best, "repeats": len(runs)} if len(runs) > 1 else best
+    if len(runs) == 1:
+        return best
+    median = float(np.median([r["cpu_s"] for r in runs]))
+    return {**best, "repeats": len(runs), "cpu_s_median": round(median, 3)}
 
 
 def _run_size(tmp: Path, n: int, cli_score_max: int) -> dict:
@@ -234,7 +240,7 @@ def _run_size(tmp: Path, n: int, cli_score_max: int) -> dict:
     if n > cli_score_max:
         del commands["score"]
     runs: dict[str, list[dict]] = {key: [] for key in commands}
-    for _ in range(REPEATS if n <= REPEAT_MAX else 1):
+    for _ in range(REPEATS.get(n, 1)):
         for key, cmd in commands.items():
             if key == "score" and w.exists():
                 w.unlink()
@@ -261,7 +267,7 @@ def _run_size(tmp: Path, n: int, cli_score_max: int) -> dict:
 def main(quick: bool = False) -> dict:
     default = "10,100" if quick else "10,100,1000"
     sizes = [int(x) for x in os.environ.get("CSDW_BENCH_SIZES", default).split(",")]
-    cli_score_max = int(os.environ.get("CSDW_BENCH_CLI_SCORE_MAX", "1000"))
+    cli_score_max = int(os.environ.get("CSDW_BENCH_CLI_SCORE_MAX", str(10**9)))
     tmp = Path(tempfile.mkdtemp(prefix="csdw_bench_cs_"))
     results: dict = {"frames_per_episode": FRAMES, "channels": 14, "layout": "v2.1", "sizes": {}}
     try:
@@ -286,10 +292,19 @@ def main(quick: bool = False) -> dict:
         rows = results["sizes"].values()
         raw = [r["calibrate"]["cpu_us_per_frame"] for r in rows]
         net = [r["calibrate"]["net_cpu_us_per_frame"] for r in rows]
+        score_key = "score" if all("score" in r for r in rows) else "stream_score"
         both = [
-            r["calibrate"]["net_cpu_us_per_frame"] + r["stream_score"]["net_cpu_us_per_frame"]
+            r["calibrate"]["net_cpu_us_per_frame"] + r[score_key]["net_cpu_us_per_frame"]
             for r in rows
         ]
+        results["net_cpu_us_per_frame"] = {
+            "calibrate": dict(zip(results["sizes"], net, strict=True)),
+            f"calibrate_plus_{score_key}": dict(zip(results["sizes"], both, strict=True)),
+            "calibrate_max_over_min": round(max(net) / min(net), 3) if min(net) > 0 else None,
+            f"calibrate_plus_{score_key}_max_over_min": (
+                round(max(both) / min(both), 3) if min(both) > 0 else None
+            ),
+        }
         results["targets"] = {
             "calibrate_rss_lt_500MB_at_largest": largest["calibrate"]["peak_rss_mb"]
             < TARGET_RSS_MB,
@@ -299,7 +314,7 @@ def main(quick: bool = False) -> dict:
             "calibrate_net_cpu_per_frame_within_1.5x_all_sizes": (
                 max(net) / min(net) <= 1.5 if min(net) > 0 else None
             ),
-            "calibrate_plus_stream_score_net_within_1.5x_all_sizes": (
+            f"calibrate_plus_{score_key}_net_within_1.5x_all_sizes": (
                 max(both) / min(both) <= 1.5 if min(both) > 0 else None
             ),
         }

@@ -179,17 +179,14 @@ def score_cmd(
     )
     # streamed: rows go to the file in row groups as episodes are scored (bounded memory)
     score.stream_weights(params, out, overwrite=overwrite)
-    import pyarrow.parquet as pq
+    from csdw_core.io.weights_io import read_weights_metadata, weights_summary
 
-    from csdw_core.io.weights_io import read_weights_metadata
-
-    stats = pq.read_table(out, columns=["episode_index", "weight", "hybrid"]).to_pandas()
-    w = stats["weight"].to_numpy()
+    stats = weights_summary(out)  # row group by row group: bounded memory at any size
     console.print(
-        f"scored {len(stats)} frames of {stats['episode_index'].nunique()} episodes: "
-        f"mean w={w.mean():.3f}, {(w > 1.2).mean():.1%} with w>1.2, hybrid threshold "
-        f"{read_weights_metadata(out)['threshold']:.4f} "
-        f"({stats['hybrid'].mean():.1%} command targets) -> {out}"
+        f"scored {stats['frames']} frames of {stats['episodes']} episodes: "
+        f"mean w={stats['mean_weight']:.3f}, {stats['share_above_high']:.1%} with w>1.2, "
+        f"hybrid threshold {read_weights_metadata(out)['threshold']:.4f} "
+        f"({stats['hybrid_share']:.1%} command targets) -> {out}"
     )
     if sidecar_mcap is not None:
         from csdw_core.io.sidecar import channel_terms_from_calibration, write_sidecars

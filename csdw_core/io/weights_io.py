@@ -166,6 +166,36 @@ def read_weights_metadata(path: str | Path) -> dict[str, Any]:
     return _read_meta(schema, path)
 
 
+def weights_summary(path: str | Path, high: float = 1.2) -> dict[str, Any]:
+    """Frames, episodes, mean weight, share above ``high`` and Hybrid share of a weights
+    file, read one row group at a time (memory independent of the file's size)."""
+    path = Path(path)
+    try:
+        f = pq.ParquetFile(path)
+    except (pa.ArrowInvalid, OSError) as exc:
+        raise DatasetError(f"cannot read weights: {exc}", file=path) from exc
+    try:
+        _require(f.schema_arrow.names, (EPISODE_INDEX, "weight", "hybrid"), path)
+        frames, w_sum, w_high, hybrid = 0, 0.0, 0, 0
+        episodes: set[int] = set()
+        for batch in f.iter_batches(columns=[EPISODE_INDEX, "weight", "hybrid"]):
+            w = batch.column("weight").to_numpy(zero_copy_only=False)
+            frames += len(w)
+            w_sum += float(w.sum())
+            w_high += int((w > high).sum())
+            hybrid += int(np.count_nonzero(batch.column("hybrid").to_numpy(zero_copy_only=False)))
+            episodes.update(np.unique(batch.column(EPISODE_INDEX).to_numpy()).tolist())
+    finally:
+        f.close()
+    return {
+        "frames": frames,
+        "episodes": len(episodes),
+        "mean_weight": w_sum / frames if frames else float("nan"),
+        "share_above_high": w_high / frames if frames else float("nan"),
+        "hybrid_share": hybrid / frames if frames else float("nan"),
+    }
+
+
 def _list_column(values: np.ndarray) -> pa.Array:
     """``(N, D)`` -> ``list<float32>`` (or ``list<bool>``) column."""
     n, d = values.shape

@@ -13,6 +13,7 @@ from csdw_core.io.weights_io import (
     LabelTable,
     read_labels,
     read_weights,
+    weights_summary,
     write_label_table,
     write_labels,
     write_weights,
@@ -124,3 +125,28 @@ def test_label_table_requires_threshold(tmp_path):
     )
     with pytest.raises(DatasetError):
         write_label_table(tmp_path / "l.parquet", lt)
+
+
+def test_weights_summary_streams_row_groups_and_matches_pandas(tmp_path):
+    """``csdw score``'s summary line, read one row group at a time, equals the whole-table figures."""
+    path = tmp_path / "w.parquet"
+    df = _table(n=2000, seed=3)
+    df["episode_index"] = np.repeat(np.arange(40), 50)
+    write_weights(path, df, **META)
+    small = tmp_path / "w_groups.parquet"
+    pq.write_table(pq.read_table(path), small, row_group_size=64)  # many row groups
+    assert pq.ParquetFile(small).num_row_groups > 10
+    got = weights_summary(small)
+    w = df["weight"].to_numpy()
+    assert got["frames"] == 2000 and got["episodes"] == 40
+    assert got["mean_weight"] == pytest.approx(w.mean(), rel=1e-12)
+    assert got["share_above_high"] == pytest.approx((w > 1.2).mean())
+    assert got["hybrid_share"] == pytest.approx(df["hybrid"].mean())
+    bad = tmp_path / "bad.parquet"
+    pq.write_table(pq.read_table(path).drop_columns(["hybrid"]), bad)
+    with pytest.raises(DatasetError, match="hybrid") as err:
+        weights_summary(bad)
+    assert err.value.file == str(bad) and err.value.field == "hybrid"
+    (tmp_path / "junk.parquet").write_bytes(b"not parquet")
+    with pytest.raises(DatasetError, match="cannot read"):
+        weights_summary(tmp_path / "junk.parquet")
