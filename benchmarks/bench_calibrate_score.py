@@ -217,11 +217,7 @@ def _best(runs: list[dict]) -> dict:
     return {**best, "repeats": len(runs), "cpu_s_median": round(median, 3)}
 
 
-def _run_size(tmp: Path, n: int, cli_score_max: int) -> dict:
-    """Build an ``n``-episode dataset and measure the three commands on it."""
-    t0 = time.perf_counter()
-    root = build_dataset(tmp / f"ds{n}", n)
-    build_s = time.perf_counter() - t0
+def _commands(tmp: Path, root: Path, n: int, cli_score_max: int) -> dict[str, list[str]]:
     cal, w, w2 = tmp / f"cal{n}.json", tmp / f"w{n}.parquet", tmp / f"ws{n}.parquet"
     csdw = str(BIN / "csdw")
     commands = {
@@ -239,28 +235,71 @@ def _run_size(tmp: Path, n: int, cli_score_max: int) -> dict:
     }
     if n > cli_score_max:
         del commands["score"]
+    return commands
+
+
+def _outputs(tmp: Path, n: int) -> tuple[Path, Path]:
+    return tmp / f"w{n}.parquet", tmp / f"ws{n}.parquet"
+
+
+def _measure_key(tmp: Path, n: int, key: str, cmd: list[str]) -> dict:
+    w, w2 = _outputs(tmp, n)
+    for out, owner in ((w, "score"), (w2, "stream_score")):
+        if key == owner and out.exists():
+            out.unlink()
+    return _measure(cmd)
+
+
+def _run_size(tmp: Path, n: int, cli_score_max: int, base: dict | None = None) -> dict:
+    """Build an ``n``-episode dataset and measure the three commands on it.
+
+    ``base``: the 1-episode dataset's ``{"root", "commands", "runs"}``. Where ``n`` is
+    repeated, each repeat of a command runs right after the same command on the base
+    dataset, and the net figure is the median of those paired differences: the shared
+    machine's speed drifts over minutes, which a baseline measured once, earlier, would
+    put into the small sizes' net figures (0.1-0.2 s of work at 10 episodes).
+    """
+    t0 = time.perf_counter()
+    root = build_dataset(tmp / f"ds{n}", n)
+    build_s = time.perf_counter() - t0
+    commands = _commands(tmp, root, n, cli_score_max)
     runs: dict[str, list[dict]] = {key: [] for key in commands}
+    paired: dict[str, list[float]] = {key: [] for key in commands}
     for _ in range(REPEATS.get(n, 1)):
         for key, cmd in commands.items():
-            if key == "score" and w.exists():
-                w.unlink()
-            if key == "stream_score" and w2.exists():
-                w2.unlink()
-            runs[key].append(_measure(cmd))
+            if base is not None and REPEATS.get(n, 1) > 1:
+                b = _measure_key(tmp, BASE_EPISODES, key, base["commands"][key])
+                base["runs"][key].append(b)
+            runs[key].append(_measure_key(tmp, n, key, cmd))
+            if base is not None and REPEATS.get(n, 1) > 1:
+                paired[key].append(runs[key][-1]["cpu_s"] - b["cpu_s"])
     row: dict = {"build_s": round(build_s, 1)}
     row.update({key: _best(r) for key, r in runs.items()})
     frames = n * FRAMES
+    extra = (n - BASE_EPISODES) * FRAMES
     for key in commands:
         row[key]["wall_us_per_frame"] = round(row[key]["wall_s"] / frames * 1e6, 2)
         row[key]["cpu_us_per_frame"] = round(row[key]["cpu_s"] / frames * 1e6, 2)
+        if base is not None and extra > 0:
+            if paired[key]:
+                diff = float(np.median(paired[key]))
+                row[key]["net_from"] = f"median of {len(paired[key])} paired differences"
+                q25, q75 = np.percentile(paired[key], [25, 75]) / extra * 1e6
+                row[key]["net_cpu_us_per_frame_iqr"] = [round(q25, 2), round(q75, 2)]
+            else:
+                diff = row[key]["cpu_s"] - float(np.median([r["cpu_s"] for r in base["runs"][key]]))
+                row[key]["net_from"] = "one run minus the baseline's median"
+            row[key]["net_cpu_us_per_frame"] = round(diff / extra * 1e6, 2)
+    w, w2 = _outputs(tmp, n)
     if w.exists():
         import pandas as pd
 
         a, b = pd.read_parquet(w), pd.read_parquet(w2)
         row["stream_score_equals_score"] = bool(a.equals(b))
         w.unlink()
-    shutil.rmtree(root)
-    w2.unlink()
+    if base is not None:  # the baseline's dataset stays for the next size
+        shutil.rmtree(root)
+    w2.unlink(missing_ok=True)
     return row
 
 
@@ -271,18 +310,21 @@ def main(quick: bool = False) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="csdw_bench_cs_"))
     results: dict = {"frames_per_episode": FRAMES, "channels": 14, "layout": "v2.1", "sizes": {}}
     try:
-        base = _run_size(tmp, BASE_EPISODES, cli_score_max)
-        results["fixed_cost"] = {"episodes": BASE_EPISODES, **base}
-        print(json.dumps({"fixed_cost": base}), flush=True)
+        fixed = _run_size(tmp, BASE_EPISODES, cli_score_max)
+        base_root = tmp / f"ds{BASE_EPISODES}"
+        base_commands = _commands(tmp, base_root, BASE_EPISODES, cli_score_max)
+        base = {"commands": base_commands, "runs": {k: [] for k in base_commands}}
         for n in sizes:
-            row = _run_size(tmp, n, cli_score_max)
-            extra = (n - BASE_EPISODES) * FRAMES
-            for key in COMMANDS:
-                if key in row and extra > 0:
-                    net = (row[key]["cpu_s"] - base[key]["cpu_s"]) / extra * 1e6
-                    row[key]["net_cpu_us_per_frame"] = round(net, 2)
+            row = _run_size(tmp, n, cli_score_max, base)
             results["sizes"][n] = row
             print(json.dumps({n: row}), flush=True)
+        for key, runs in base["runs"].items():  # every baseline run of the whole benchmark
+            if runs:
+                cpu = [r["cpu_s"] for r in runs]
+                fixed[key]["cpu_s_median_all_runs"] = round(float(np.median(cpu)), 3)
+                fixed[key]["runs_all"] = len(runs) + fixed[key].get("repeats", 1)
+        results["fixed_cost"] = {"episodes": BASE_EPISODES, **fixed}
+        print(json.dumps({"fixed_cost": fixed}), flush=True)
         ref_n = max((n for n in sizes if n <= 1000), default=None)
         if ref_n:
             root = build_dataset(tmp / "ref", ref_n)
