@@ -356,16 +356,19 @@ PROFILES: dict[str, dict[str, Any]] = {
         "chunk_episodes": 10,
     },
     # `make reproduce-table1` (default): three training seeds x 50 paired trials per policy.
-    # 80 demos/task, 16k steps x batch 64 (~25 epochs of cable_insertion's 42k frames), the
-    # state-delta observation (Command-only validation diagnostics, BENCHMARKS.md). 36
-    # training runs (~60 s each on a quiet core at ~16-18k samples/s, one torch thread: on
-    # two shared cores two threads collapse to ~0.5-1k samples/s) and 1,800 trials.
+    # 80 demos/task, 32k steps x batch 64 (~50 epochs of cable_insertion's 42k frames), the
+    # state-delta observation (Command-only validation diagnostics, BENCHMARKS.md: at 16k
+    # steps the Command policy stayed below the paper's Command row on both insertion
+    # tasks; 32k lifted full insertion 50 -> 68 % on cable and 30 -> 58 % on connector on
+    # validation seeds, 200 demos at 16k or 40k steps did not). 36 training runs (~2 min
+    # each on a quiet core at ~16-18k samples/s, one torch thread: on two shared cores
+    # two threads collapse to ~0.5-1k samples/s) and 1,800 trials.
     "quick": {
         "source": {"kind": "sim", "tasks": list(TASKS), "episodes": 80},
         "train": {
             "settings": list(SETTINGS),
             "seeds": [0, 1, 2],
-            "steps": 16000,
+            "steps": 32000,
             "num_threads": 1,
             "policy": {"state_delta": True},
         },

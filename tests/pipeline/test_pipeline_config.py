@@ -66,7 +66,7 @@ def test_training_runs_share_every_hyperparameter_but_the_seed():
     cfg = PipelineConfig(profile="quick")
     a, b = cfg.train.run_config(0), cfg.train.run_config(1)
     assert a.model_dump(exclude={"seed"}) == b.model_dump(exclude={"seed"})
-    assert (a.seed, b.seed, a.steps, a.num_threads) == (0, 1, 16000, 1)
+    assert (a.seed, b.seed, a.steps, a.num_threads) == (0, 1, 32000, 1)
     # Table 1's budget: >= 3 training seeds, >= 50 trials per seed on every task
     assert len(cfg.train.seeds) >= 3
     assert all(len(cfg.evaluation.seeds_for(t)) >= 50 for t in cfg.tasks())
