@@ -264,6 +264,7 @@ def table1_markdown(
         "",
     ]
     lines += _overlap_lines(overlap_table(cells))
+    lines += ["", *_competence_lines(cells, tasks)]
     if not paired.empty:
         lines += ["", *_paired_lines(paired)]
         lines += ["", *_paper_pattern_lines(paired)]
@@ -274,6 +275,36 @@ def table1_markdown(
         *paper_lines,
     ]
     return "\n".join(lines) + "\n"
+
+
+def _competence_lines(cells: pd.DataFrame, tasks: Sequence[str]) -> list[str]:
+    """The learned Command policy against the paper's Command row, cell by cell.
+
+    Table 1 can only measure supervision with policies that work: the Command row of
+    the paper (its operator's commands replayed through a learned policy) is the bar.
+    """
+    rows = cells[cells.setting == "command"]
+    if rows.empty:
+        return []
+    parts = []
+    for task in tasks:
+        for stage in TASK_STAGES[task]:
+            r = rows[(rows.task == task) & (rows.stage == stage)]
+            if r.empty or pd.isna(r.iloc[0].paper_rate):
+                continue
+            r = r.iloc[0]
+            if r.rate >= r.paper_rate:
+                verdict = "at or above"
+            elif r.ci_high >= r.paper_rate:
+                verdict = "below, the paper's rate inside our interval"
+            else:
+                verdict = "below, the paper's rate above our interval"
+            parts.append(
+                f"{_cell_name(task, stage)} {_pct(r.rate)} vs {_pct(r.paper_rate)}: {verdict}"
+            )
+    if not parts:
+        return []
+    return ["Command policy against the paper's Command row: " + "; ".join(parts) + "."]
 
 
 def _overlap_lines(overlaps: pd.DataFrame) -> list[str]:

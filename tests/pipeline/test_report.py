@@ -101,6 +101,15 @@ def test_report_flags_are_computed_from_the_trials(tmp_path):
         "Cable insertion, CSDW - State: paper +68.6 pp, ours +100.0 pp: same direction, supported"
         in md
     )
+    # Command (coin flips, ~50 %) against the paper's Command row (77.1 / 60.0 %), computed.
+    cmd = cells.set_index(["setting", "stage"]).loc[("command", "full_insertion")]
+    assert cmd.rate < cmd.paper_rate
+    verdict = "inside our interval" if cmd.ci_high >= cmd.paper_rate else "above our interval"
+    assert (
+        f"Cable insertion full insertion {100 * cmd.rate:.1f}% vs 60.0%: below, the paper's "
+        f"rate {verdict}" in md
+    )
+    assert "Cable insertion alignment 100.0% vs 77.1%: at or above" in md
     # The paper's published figure for State full insertion stands in the paper table.
     assert f"{PAPER_TABLE1['state']['cable_insertion'][1]:.1f}%" in md
     for name, draw in (("gains.png", plot_gains), ("seeds.png", plot_seed_rates)):
