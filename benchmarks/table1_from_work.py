@@ -36,7 +36,7 @@ def finished_trials(work: Path) -> pd.DataFrame:
             trials.assign(task=meta["task"], setting=meta["setting"], train_seed=int(seed))
         )
     if not frames:
-        raise SystemExit(f"no finished evaluate stage under {work}")
+        return pd.DataFrame()
     return pd.concat(frames, ignore_index=True)
 
 
@@ -61,6 +61,9 @@ def main(argv: list[str]) -> int:
         return 2
     work, out = Path(argv[0]), Path(argv[1])
     trials = finished_trials(work)
+    if trials.empty:
+        print(f"no finished evaluate stage under {work}", file=sys.stderr)
+        return 2
     per_policy = int(trials.groupby(["task", "setting", "train_seed"]).size().max())
     tasks = complete_tasks(trials, per_policy)
     trials = trials[trials.task.isin(tasks)]

@@ -91,9 +91,10 @@ def feature_names(feature: dict[str, Any], key: str | None = None) -> list[str]:
 def read_parquet(path: Path, columns: Sequence[str] | None = None) -> pa.Table:
     """The ``columns`` (all if None) of the parquet file ``path``, in that order.
 
-    ``pq.ParquetFile`` rather than ``pq.read_table``: the latter goes through
-    ``pyarrow.dataset``, whose import (it pulls in pandas) was about a quarter of
-    ``csdw calibrate``'s fixed cost, and builds a dataset per file read. Unlike
+    ``pq.ParquetFile`` rather than ``pq.read_table``: the latter builds a
+    ``pyarrow.dataset`` per read, at a cost that grew with the number of files beside
+    ``path`` (v2.1 keeps one file per episode; calibration's net CPU per frame went
+    from 12.4 us at 100 episodes to 15.7 at 1,000, BENCHMARKS.md). Unlike
     ``ParquetFile.read``, which silently drops a column it does not find (and selects
     by dotted prefix), a missing column raises ``KeyError`` naming it.
     """
@@ -108,6 +109,27 @@ def read_parquet(path: Path, columns: Sequence[str] | None = None) -> pa.Table:
         return f.read(columns=list(columns)).select(list(columns))
     finally:
         f.close()
+
+
+def split_episodes(table: pa.Table, episodes: Sequence[int]) -> Iterator[tuple[int, pa.Table]]:
+    """``(episode, its rows of table in file order)`` for each of ``episodes``.
+
+    One stable sort of the ``episode_index`` column for the whole file, so a v3.0 file of
+    many episodes costs O(N log N), not a scan per episode; the whole table, uncopied,
+    when every row is that episode (v2.1: one file per episode).
+    """
+    values = table.column(EPISODE_INDEX).to_numpy()
+    order = np.argsort(values, kind="stable")
+    ordered = values[order]
+    for ep in episodes:
+        lo, hi = np.searchsorted(ordered, ep, "left"), np.searchsorted(ordered, ep, "right")
+        rows = order[lo:hi]
+        yield ep, table if rows.size == table.num_rows else table.take(rows)
+
+
+def episode_rows(table: pa.Table, episode: int) -> pa.Table:
+    """The rows of ``table`` whose ``episode_index`` is ``episode``, in file order."""
+    return next(split_episodes(table, [episode]))[1]
 
 
 @dataclass
@@ -532,12 +554,7 @@ def iter_episode_frames(
             table = read_parquet(path, columns)
         except (pa.ArrowInvalid, OSError, KeyError) as exc:
             raise DatasetError(f"cannot read data file: {exc}", file=path, episode=eps[0]) from exc
-        # numpy, not ``table.filter(pc.equal(...))``: pyarrow's filter on a table imports
-        # pandas (about a fifth of calibrate's start-up) and copies every column.
-        ep_values = table.column(EPISODE_INDEX).to_numpy()
-        for ep in eps:
-            rows = np.flatnonzero(ep_values == ep)
-            sub = table if rows.size == table.num_rows else table.take(rows)
+        for ep, sub in split_episodes(table, eps):
             n = sub.num_rows
             if n != info.episode_lengths[ep]:
                 raise DatasetError(

@@ -98,15 +98,14 @@ def _media_type(blob: bytes) -> str:
 def _image_blobs(path: Path, key: str, episode: int, num_frames: int) -> list[bytes]:
     """The encoded image of each frame of ``episode`` (an ``image`` feature stored in the parquet)."""
     import pyarrow as pa
-    import pyarrow.compute as pc
 
-    from csdw_core.io.lerobot_io import read_parquet
+    from csdw_core.io.lerobot_io import episode_rows, read_parquet
 
     try:
         table = read_parquet(path, [key, EPISODE_INDEX, FRAME_INDEX])
     except (pa.ArrowInvalid, OSError, KeyError) as exc:
         raise DatasetError(f"cannot read camera column: {exc}", file=path, field=key) from exc
-    sub = table.filter(pc.equal(table.column(EPISODE_INDEX), episode))
+    sub = episode_rows(table, episode)
     order = np.argsort(sub.column(FRAME_INDEX).to_numpy(), kind="stable")
     values = sub.column(key).to_pylist()
     blobs = []

@@ -23,13 +23,12 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 import torch
 import torch.nn.functional as F
 
 from csdw_core.constants import EPISODE_INDEX, FRAME_INDEX, TIMESTAMP
 from csdw_core.errors import DatasetError
-from csdw_core.io.lerobot_io import read_parquet
+from csdw_core.io.lerobot_io import episode_rows, read_parquet
 
 
 def resize_frames(frames: np.ndarray | torch.Tensor, size: int) -> np.ndarray:
@@ -76,7 +75,7 @@ def _image_frames(path: Path, key: str, ep: int, size: int) -> np.ndarray:
         table = read_parquet(path, [key, EPISODE_INDEX, FRAME_INDEX])
     except (pa.ArrowInvalid, OSError, KeyError) as exc:
         raise DatasetError(f"cannot read {key}: {exc}", file=path, episode=ep, field=key) from exc
-    sub = table.filter(pc.equal(table.column(EPISODE_INDEX), ep))
+    sub = episode_rows(table, ep)
     order = np.argsort(sub.column(FRAME_INDEX).to_numpy(), kind="stable")
     cells = sub.column(key).to_pylist()
     out = [

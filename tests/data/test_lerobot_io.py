@@ -18,6 +18,7 @@ from csdw_core.io.lerobot_io import (
     parse_episode_spec,
     read_info,
     read_parquet,
+    split_episodes,
 )
 
 NAMES = ["left_waist", "left_elbow", "left_gripper"]
@@ -304,3 +305,16 @@ def test_data_file_without_a_column_names_file_and_episode(tmp_path, v3_dataset)
     with pytest.raises(DatasetError, match="action") as err:
         list(iter_episode_frames(root, ["action"]))
     assert err.value.file == str(data) and err.value.episode is not None
+
+
+def test_split_episodes_keeps_file_order_and_finds_every_episode():
+    import pyarrow as pa
+
+    # interleaved episodes (a v3.0 file may hold many), frame order scrambled within each
+    table = pa.table({"episode_index": [5, 2, 5, 2, 5, 9], "frame_index": [2, 1, 0, 0, 1, 0]})
+    got = dict(split_episodes(table, [2, 5, 7, 9]))
+    assert got[2].column("frame_index").to_pylist() == [1, 0]  # file order, not sorted
+    assert got[5].column("frame_index").to_pylist() == [2, 0, 1]
+    assert got[7].num_rows == 0 and got[9].num_rows == 1
+    one = pa.table({"episode_index": [3, 3], "frame_index": [0, 1]})
+    assert next(split_episodes(one, [3]))[1] is one  # v2.1: the file is the episode

@@ -50,3 +50,10 @@ def test_only_tasks_with_every_policy_finished_are_tabled(tmp_path):
 def test_usage_error_exits_2(capsys):
     assert main([]) == 2
     assert "Usage" in capsys.readouterr().err
+
+
+def test_a_work_dir_without_finished_evaluations_exits_2_and_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main([str(tmp_path), str(out)]) == 2
+    assert "no finished evaluate stage" in capsys.readouterr().err
+    assert not out.exists()
