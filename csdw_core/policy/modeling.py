@@ -245,7 +245,49 @@ class FlowMatchingPolicy(nn.Module):
     def sample_actions(
         self, batch: dict[str, Tensor], generator: torch.Generator | None = None
     ) -> Tensor:
-        """Euler-integrate the flow from noise to a raw action chunk ``(B, H, D)``."""
+        """Euler-integrate the flow from noise to a raw action chunk ``(B, H, D)``.
+
+        The same integration as calling :meth:`velocity_field` at every Euler step, with the
+        first layer's input split by hand: the observation's and the flow time's share of it
+        do not change during the integration, so they are computed once per chunk, not once per
+        step (a chunk costs about half as much at batch 1; it is predicted once per control step
+        under temporal ensembling). Equal to the per-step form to float rounding (tested).
+        """
+        obs_feat = self.encode_observation(batch)
+        b = obs_feat.shape[0]
+        h, d = self.config.chunk_size, self.action_dim
+        a = torch.randn((b, h, d), generator=generator, device="cpu").to(obs_feat.device)
+        if self.config.noise_scale != 1.0:
+            a = a * self.config.noise_scale
+        steps = self.config.flow_steps
+        dt = 1.0 / steps
+        taus = torch.tensor([k * dt for k in range(steps)], device=obs_feat.device)
+        first, rest = self.velocity[0], self.velocity[1:]
+        o = obs_feat.shape[1]
+        w_obs, w_a, w_t = (
+            first.weight[:, :o],
+            first.weight[:, o : o + h * d],
+            first.weight[:, o + h * d :],
+        )
+        # (steps, B, hidden): bias + observation + flow-time parts of the first layer
+        fixed = (
+            F.linear(obs_feat, w_obs, first.bias)[None]
+            + F.linear(time_embedding(taus, self.config.time_embed_dim), w_t)[:, None]
+        )
+        # the sample parameterization's v = (A1_hat - A_tau) / max(1 - tau, tau_eps)
+        inv_denom = 1.0 / (1.0 - taus).clamp_min(self.config.tau_eps)
+        x = a.reshape(b, h * d)
+        for k in range(steps):
+            out = rest(torch.addmm(fixed[k], x.to(fixed.dtype), w_a.t())).float()
+            v = out if self.config.parameterization == "velocity" else (out - x) * inv_denom[k]
+            x = x + dt * v
+        return self._unnorm(ACTION, x.reshape(b, h, d))
+
+    @torch.no_grad()
+    def sample_actions_stepwise(
+        self, batch: dict[str, Tensor], generator: torch.Generator | None = None
+    ) -> Tensor:
+        """:meth:`sample_actions` through :meth:`velocity_field` at every step (the reference)."""
         obs_feat = self.encode_observation(batch)
         b = obs_feat.shape[0]
         shape = (b, self.config.chunk_size, self.action_dim)

@@ -226,3 +226,27 @@ def test_policy_saved_without_parameterization_loads_as_velocity(ts, tmp_path):
     del meta["policy"]["parameterization"]
     (d / "config.json").write_text(json.dumps(meta))
     assert load_policy(d).config.parameterization == "velocity"
+
+
+@pytest.mark.parametrize("parameterization", ["sample", "velocity"])
+@pytest.mark.parametrize("noise_scale", [1.0, 0.3])
+def test_sample_actions_equals_the_stepwise_integration(ts, parameterization, noise_scale):
+    """The split first layer of ``sample_actions`` is the per-step ``velocity_field`` integration."""
+    torch.manual_seed(0)
+    cfg = PolicyConfig(
+        chunk_size=H,
+        n_action_steps=4,
+        hidden_dim=32,
+        flow_steps=7,
+        parameterization=parameterization,
+        noise_scale=noise_scale,
+    )
+    policy = FlowMatchingPolicy(cfg, ts.norm_stats()).eval()
+    batch = ts.get_batch(np.arange(6))
+    fast = policy.sample_actions(batch, generator=torch.Generator().manual_seed(3))
+    ref = policy.sample_actions_stepwise(batch, generator=torch.Generator().manual_seed(3))
+    assert fast.shape == (6, H, policy.action_dim)
+    torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)
+    # and it is not the same chunk for another noise draw (the noise is used)
+    other = policy.sample_actions(batch, generator=torch.Generator().manual_seed(4))
+    assert not torch.allclose(fast, other)
