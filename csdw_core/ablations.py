@@ -454,7 +454,13 @@ def learn(
             work,
             task,
             [
-                evaluate.Params(run_dir=tr.run_dir, task=task, seeds=tuple(g), sim=config.sim)
+                evaluate.Params(
+                    run_dir=tr.run_dir,
+                    task=task,
+                    seeds=tuple(g),
+                    sim=config.sim,
+                    temporal_ensemble=config.evaluation.temporal_ensemble,
+                )
                 for g in groups
             ],
         )

@@ -156,15 +156,19 @@ def rollout(
     max_steps: int | None = None,
     video_path: Path | None = None,
     video_size: tuple[int, int] = (240, 320),
+    temporal_ensemble: float | None = None,
 ) -> dict[str, Any]:
-    """One trial: reset with ``seed``, act with the receding-horizon policy until the end.
+    """One trial: reset with ``seed``, act with the policy until the end.
+
+    ``temporal_ensemble``: None executes the receding horizon (``n_action_steps`` targets per
+    chunk); a coefficient ensembles a chunk per step (:mod:`csdw_core.execution`).
 
     Returns the trial record (seed, steps, duration, per-stage reached flag and time).
     """
     import torch
 
     import csdw_core.sim as sim
-    from csdw_core.policy.modeling import RecedingHorizonController
+    from csdw_core.execution import make_controller
 
     stages = TASK_STAGES[task]
     image_keys = policy.config.image_keys
@@ -180,7 +184,9 @@ def rollout(
     env = sim.make_env(task, config=sim_config, **kw)
     frames: list[np.ndarray] = []
     try:
-        ctl = RecedingHorizonController(policy, generator=torch.Generator().manual_seed(int(seed)))
+        ctl = make_controller(
+            policy, temporal_ensemble, generator=torch.Generator().manual_seed(int(seed))
+        )
         t0 = time.perf_counter()
         obs, info = env.reset(seed=int(seed))
         reached_at: dict[str, float] = {}
@@ -250,6 +256,7 @@ def _trial_worker(args: dict[str, Any]) -> dict[str, Any]:
             sim_config=args.get("sim_config"),
             max_steps=args.get("max_steps"),
             video_path=video,
+            temporal_ensemble=args.get("temporal_ensemble"),
         )
     except (CsdwError, RuntimeError) as exc:
         if video is None:
@@ -261,6 +268,7 @@ def _trial_worker(args: dict[str, Any]) -> dict[str, Any]:
             args["seed"],
             sim_config=args.get("sim_config"),
             max_steps=args.get("max_steps"),
+            temporal_ensemble=args.get("temporal_ensemble"),
         )
         rec["video_error"] = str(exc)
     rec["trial"] = args["trial"]
@@ -295,6 +303,7 @@ def evaluate(
     out_dir: str | Path | None = None,
     sim_config: dict | None = None,
     max_steps: int | None = None,
+    temporal_ensemble: float | None = None,
     overwrite: bool = False,
     progress: bool = True,
 ) -> EvalSummary:
@@ -310,6 +319,8 @@ def evaluate(
         out_dir: where to write (default ``RUN_DIR/eval/TASK``).
         sim_config: :class:`csdw_core.sim.SimConfig` fields (ablations), shared by every trial.
         max_steps: cap on env steps per trial (None = the env's time limit).
+        temporal_ensemble: execute by temporal ensembling with this coefficient
+            (:mod:`csdw_core.execution`); None = the policy's receding horizon.
         overwrite: replace an existing evaluation.
     """
     from rich.console import Console
@@ -324,6 +335,13 @@ def evaluate(
         raise ConfigError(f"videos must be >= 0, got {videos}", field="videos")
     if workers is not None and workers < 1:
         raise ConfigError(f"workers must be >= 1, got {workers}", field="workers")
+    if temporal_ensemble is not None and not (
+        math.isfinite(temporal_ensemble) and temporal_ensemble >= 0
+    ):
+        raise ConfigError(
+            f"temporal ensembling coefficient must be finite and >= 0, got {temporal_ensemble}",
+            field="temporal_ensemble",
+        )
     run = Path(run_dir)
     policy_dir = policy_dir_of(run)
     out = Path(out_dir) if out_dir is not None else run / "eval" / task
@@ -347,6 +365,7 @@ def evaluate(
             "trial": i,
             "sim_config": sim_config,
             "max_steps": max_steps,
+            "temporal_ensemble": temporal_ensemble,
             "threads": resolve_threads(workers=n_workers),
             "video": str(out / "videos" / f"trial_{i:03d}_seed_{seed + i}.mp4")
             if i < videos
@@ -435,6 +454,7 @@ def evaluate(
         "trials_per_min": summary.trials_per_min,
         "trial_wall_s": trial_wall_s,
         "max_steps": max_steps,
+        "temporal_ensemble": temporal_ensemble,
         "sim_config": sim_config,
         "videos": [str(v) for v in videos_done],
         "video_error": video_error,

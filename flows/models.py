@@ -99,6 +99,7 @@ def log_policy_model(
     task: str | None = None,
     setting: str | None = None,
     seed: int = 0,
+    temporal_ensemble: float | None = None,
 ) -> str:
     """Log ``run_dir``'s trained policy to run ``run_id`` as an MLflow pyfunc model.
 
@@ -111,6 +112,8 @@ def log_policy_model(
         dataset_source: where the dataset lives (default: unknown).
         task, setting: recorded in the model's metadata.
         seed: flow-noise seed of the input example's prediction.
+        temporal_ensemble: how the run's trials executed the policy (None = receding
+            horizon), stored in the LeRobot config so ``select_action`` does the same.
 
     Returns:
         The model URI ``runs:/<run_id>/policy_model``.
@@ -124,7 +127,9 @@ def log_policy_model(
     client = _client(client_or_tracker)
     policy_dir = policy_dir_of(run_dir)
     with tempfile.TemporaryDirectory(prefix="csdw-model-") as tmp:
-        lerobot_dir = export_lerobot_policy(policy_dir, Path(tmp) / LEROBOT_ARTIFACT)
+        lerobot_dir = export_lerobot_policy(
+            policy_dir, Path(tmp) / LEROBOT_ARTIFACT, temporal_ensemble=temporal_ensemble
+        )
         policy, pre, post = load_lerobot_policy(lerobot_dir)
         stats = NormStats.from_json((policy_dir / "stats.json").read_text())
         example = _input_example(policy, {k: v["mean"] for k, v in stats.features.items()})
@@ -138,6 +143,7 @@ def log_policy_model(
             "dataset": {"name": dataset_name, "digest": dataset_digest, "source": dataset_source},
             "chunk_size": policy.config.chunk_size,
             "n_action_steps": policy.config.n_action_steps,
+            "temporal_ensemble_coeff": policy.config.temporal_ensemble_coeff,
             "lerobot_policy_type": policy.config.type,
         }
         model_dir = Path(tmp) / MODEL_ARTIFACT

@@ -335,6 +335,7 @@ class MlflowHooks:
             dataset_source=dataset,
             task=task_name,
             setting=setting,
+            temporal_ensemble=self.config.evaluation.temporal_ensemble,
         )
         log_checkpoint(t, run, Path(trained.run_dir))
         offline = self.offline.pop((task_name, setting, seed), None)

@@ -208,6 +208,17 @@ def evaluate_cmd(
         int | None,
         typer.Option("--max-steps", help="Cap env steps per trial (default: time limit)."),
     ] = None,
+    temporal_ensemble: Annotated[
+        float | None,
+        typer.Option(
+            "--temporal-ensemble",
+            min=0.0,
+            max=10.0,
+            help="Execute by ACT's temporal ensembling with this coefficient (a chunk per step, "
+            "overlapping targets averaged with weights exp(-coeff*i), oldest first; 0.01 is "
+            "ACT's). Default: the policy's receding horizon (n_action_steps per chunk).",
+        ),
+    ] = None,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace an existing evaluation.")
     ] = False,
@@ -236,6 +247,7 @@ def evaluate_cmd(
         workers=workers,
         videos=videos,
         max_steps=max_steps,
+        temporal_ensemble=temporal_ensemble,
         overwrite=overwrite,
     )
     table = Table(

@@ -186,6 +186,11 @@ class EvalPlan(_Model):
     """Settings whose runs record videos (a video costs about a minute of CPU)."""
     chunk: int = Field(5, ge=1)
     """Trials per mapped evaluation task."""
+    temporal_ensemble: float | None = Field(None, ge=0, le=10, allow_inf_nan=False)
+    """How every policy is executed in the trials (the same for all settings): None = the
+    receding horizon (``train.policy.n_action_steps`` targets per chunk, then re-plan); a
+    coefficient = ACT's temporal ensembling (a chunk per step, overlapping predictions
+    averaged with weights ``exp(-coeff * i)``, oldest first; :mod:`csdw_core.execution`)."""
     validation_seed: int = Field(50_000, ge=0)
     """Seed of the first validation trial: the seeds diagnostics roll out on to choose policy
     and training hyperparameters (``validation_seed .. validation_seed + validation_trials -
@@ -352,7 +357,13 @@ PROFILES: dict[str, dict[str, Any]] = {
             "num_threads": 1,
             "policy": {"state_delta": True},
         },
-        "evaluation": {"trials": 10, "videos": 1, "video_settings": ["csdw"], "chunk": 5},
+        "evaluation": {
+            "trials": 10,
+            "videos": 1,
+            "video_settings": ["csdw"],
+            "chunk": 5,
+            "temporal_ensemble": 0.01,
+        },
         "chunk_episodes": 10,
     },
     # `make reproduce-table1` (default): three training seeds x 50 paired trials per policy.
@@ -372,7 +383,13 @@ PROFILES: dict[str, dict[str, Any]] = {
             "num_threads": 1,
             "policy": {"state_delta": True},
         },
-        "evaluation": {"trials": 50, "videos": 1, "video_settings": ["csdw"], "chunk": 10},
+        "evaluation": {
+            "trials": 50,
+            "videos": 1,
+            "video_settings": ["csdw"],
+            "chunk": 10,
+            "temporal_ensemble": 0.01,
+        },
         "chunk_episodes": 10,
     },
     # `make reproduce-table1 PROFILE=full`: the paper's demonstration and trial counts.
@@ -393,6 +410,7 @@ PROFILES: dict[str, dict[str, Any]] = {
             "trials": {"cable_insertion": 35, "connector_mating": 30, "package_transfer": 30},
             "videos": 2,
             "chunk": 5,
+            "temporal_ensemble": 0.01,
         },
         "chunk_episodes": 50,
     },
@@ -418,6 +436,7 @@ PROFILES: dict[str, dict[str, Any]] = {
             "trials": {"cable_insertion": 50, "connector_mating": 50, "package_transfer": 50},
             "videos": 2,
             "chunk": 5,
+            "temporal_ensemble": 0.01,
         },
         "chunk_episodes": 50,
     },

@@ -406,6 +406,7 @@ def drive(config: PipelineConfig, ex: Executor, hooks: Hooks) -> report.Result:
                             seeds=tuple(g),
                             videos=n_videos if i == 0 else 0,
                             sim=config.sim,
+                            temporal_ensemble=config.evaluation.temporal_ensemble,
                         )
                         for i, g in enumerate(groups)
                     ],

@@ -329,3 +329,34 @@ def test_lerobot_train_trains_csdw_flow_with_camera_and_eq7_weights(tmp_path):
     }
     chunk = post(policy.predict_action_chunk(pre(obs)))
     assert chunk.shape == (1, H, 14) and torch.isfinite(chunk).all()
+
+
+def test_lerobot_select_action_temporal_ensembling_matches_the_project_controller(tmp_path):
+    """``temporal_ensemble_coeff`` gives LeRobot's ``select_action`` the rollouts' execution."""
+    from csdw_core.execution import TemporalEnsembleController
+    from csdw_core.policy.checkpoint import load_policy
+    from csdw_core.policy.lerobot_policy import CsdwFlowConfig
+    from csdw_core.policy.lerobot_policy.convert import export_lerobot_policy, load_lerobot_policy
+
+    with pytest.raises(ValueError, match="temporal_ensemble_coeff"):
+        CsdwFlowConfig(device="cpu", temporal_ensemble_coeff=float("nan"))
+    result, ts = _train(tmp_path, d_s=14, d_e=14)
+    out = export_lerobot_policy(result.policy_dir, tmp_path / "lr", temporal_ensemble=0.5)
+    policy, pre, post = load_lerobot_policy(out)
+    assert policy.config.temporal_ensemble_coeff == 0.5
+    project = load_policy(result.policy_dir)
+    ctl = TemporalEnsembleController(project, 0.5, generator=torch.Generator().manual_seed(1))
+    gen = torch.Generator().manual_seed(1)
+    policy.reset()
+    batch = ts.get_batch(np.arange(H + 3))
+    for t in range(H + 3):  # past a full window of H chunks
+        state = batch[OBS_STATE][t].numpy()
+        obs = {"agent_pos": state, "environment_state": batch[OBS_ENV_STATE][t].numpy()}
+        want = ctl.act(obs)
+        one = {
+            OBS_STATE: batch[OBS_STATE][t : t + 1],
+            OBS_ENV_STATE: batch[OBS_ENV_STATE][t : t + 1],
+        }
+        got = post(policy.select_action(pre(one), generator=gen))
+        np.testing.assert_allclose(got[0].numpy(), want, rtol=1e-4, atol=1e-4)
+    assert ctl.replans == H + 3

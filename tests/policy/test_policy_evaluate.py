@@ -152,3 +152,15 @@ def test_evaluate_writes_mp4_videos(tmp_path, monkeypatch):
     (video,) = s.videos
     frames = iio.imread(video, plugin="pyav")
     assert frames.shape[0] == 21 and frames.shape[-1] == 3 and frames.std() > 0
+
+
+@pytest.mark.slow
+def test_evaluate_with_temporal_ensembling_in_the_real_env(tmp_path):
+    run = _home_policy(tmp_path)
+    kw = dict(trials=2, seed=5, workers=1, max_steps=30, temporal_ensemble=0.01, progress=False)
+    s = evaluate(run, "cable_insertion", **kw)
+    trials = pd.read_parquet(s.trials_path)
+    assert trials["replans"].tolist() == [30, 30]  # a chunk per step
+    assert json.loads((s.out_dir / "eval.json").read_text())["temporal_ensemble"] == 0.01
+    again = evaluate(run, "cable_insertion", out_dir=tmp_path / "again", **kw)
+    assert s.trials_path.read_bytes() == again.trials_path.read_bytes()

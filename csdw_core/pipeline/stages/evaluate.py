@@ -11,7 +11,7 @@ from csdw_core.pipeline.stages.base import StageParams, StageResult
 from csdw_core.sim.config import SimConfig
 
 NAME = "evaluate"
-CODE = ("evaluate.py", "policy", "sim", "pipeline/stages/evaluate.py")
+CODE = ("evaluate.py", "execution.py", "policy", "sim", "pipeline/stages/evaluate.py")
 RESUMABLE = False
 
 
@@ -26,6 +26,8 @@ class Params(StageParams):
     """MP4s of the first few trials."""
     sim: SimConfig = SimConfig()
     """The simulator's controller and geometry (the demonstrations')."""
+    temporal_ensemble: float | None = Field(None, ge=0, le=10, allow_inf_nan=False)
+    """Temporal ensembling coefficient (:mod:`csdw_core.execution`); None = receding horizon."""
 
     @pydantic.field_validator("seeds")
     @classmethod
@@ -59,6 +61,7 @@ def run(params: Params, out: Path) -> Result:
         videos=params.videos,
         out_dir=out / "eval",
         sim_config=params.sim.model_dump(),
+        temporal_ensemble=params.temporal_ensemble,
         progress=params.progress,
     )
     return Result(

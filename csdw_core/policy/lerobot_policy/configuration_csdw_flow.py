@@ -10,6 +10,7 @@ dataset or env the policy is built for.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
@@ -72,6 +73,11 @@ class CsdwFlowConfig(PreTrainedConfig):
     """Output size of the image encoder per camera."""
     std_floor: float = _default(_P, "std_floor")
     """Lower bound on a normalisation std (applied to the processor's statistics)."""
+    temporal_ensemble_coeff: float | None = None
+    """Execution at ``select_action``: None = the receding horizon (``n_action_steps`` targets
+    per chunk); a coefficient = ACT's temporal ensembling (a chunk per call, overlapping
+    targets averaged with weights ``exp(-coeff * i)``, oldest first;
+    :mod:`csdw_core.execution`). The exporter sets the run's evaluation value."""
 
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
@@ -100,6 +106,9 @@ class CsdwFlowConfig(PreTrainedConfig):
         super().__post_init__()
         if self.n_obs_steps != 1:
             raise ValueError(f"n_obs_steps: only 1 is supported, got {self.n_obs_steps}")
+        c = self.temporal_ensemble_coeff
+        if c is not None and not (isinstance(c, int | float) and math.isfinite(c) and c >= 0):
+            raise ValueError(f"temporal_ensemble_coeff must be None or finite and >= 0, got {c!r}")
         self.policy_config()  # validate the architecture fields now
 
     def policy_config(self) -> PolicyConfig:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -58,11 +59,15 @@ def _features(policy: FlowMatchingPolicy) -> tuple[dict, dict]:
     return inputs, outputs
 
 
-def to_lerobot(policy: FlowMatchingPolicy, device: str = "cpu") -> tuple[CsdwFlowPolicy, dict]:
-    """``(CsdwFlowPolicy, dataset_stats)`` computing the same chunks as ``policy``."""
+def to_lerobot(
+    policy: FlowMatchingPolicy, device: str = "cpu", temporal_ensemble: float | None = None
+) -> tuple[CsdwFlowPolicy, dict]:
+    """``(CsdwFlowPolicy, dataset_stats)`` computing the same chunks as ``policy``
+    (``temporal_ensemble``: its ``select_action`` execution, see :class:`CsdwFlowConfig`)."""
     inputs, outputs = _features(policy)
     config = CsdwFlowConfig.from_policy_config(
         policy.config,
+        temporal_ensemble_coeff=temporal_ensemble,
         input_features=inputs,
         output_features=outputs,
         device=device,
@@ -88,12 +93,20 @@ def to_lerobot(policy: FlowMatchingPolicy, device: str = "cpu") -> tuple[CsdwFlo
 
 
 def export_lerobot_policy(
-    policy_dir: str | Path, out_dir: str | Path, *, overwrite: bool = False
+    policy_dir: str | Path,
+    out_dir: str | Path,
+    *,
+    overwrite: bool = False,
+    temporal_ensemble: float | None = None,
 ) -> Path:
-    """Write the LeRobot form of the project policy in ``policy_dir`` to ``out_dir`` (atomically)."""
+    """Write the LeRobot form of the project policy in ``policy_dir`` to ``out_dir`` (atomically).
+
+    ``temporal_ensemble``: the execution its ``select_action`` uses (None = receding horizon),
+    the evaluation's, so that ``lerobot-eval`` runs the policy as the run's trials did.
+    """
     src = Path(policy_dir)
     policy = load_policy(src, "cpu")
-    lerobot_policy, stats = to_lerobot(policy)
+    lerobot_policy, stats = to_lerobot(policy, temporal_ensemble=temporal_ensemble)
     pre, post = make_csdw_flow_pre_post_processors(lerobot_policy.config, stats)
     with atomic_dir(out_dir, overwrite=overwrite) as tmp:
         lerobot_policy.save_pretrained(tmp)
@@ -133,11 +146,21 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("out", type=Path, nargs="?", help="default RUN_DIR/lerobot_policy")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    parser.add_argument(
+        "--temporal-ensemble",
+        type=float,
+        metavar="COEFF",
+        help="select_action by ACT's temporal ensembling with this coefficient (>= 0; the "
+        "quick and full profiles evaluate with 0.01); default: the receding horizon",
+    )
     args = parser.parse_args(argv)
+    te = args.temporal_ensemble
+    if te is not None and not (math.isfinite(te) and te >= 0):
+        parser.error(f"--temporal-ensemble must be finite and >= 0, got {te}")
     src = args.run_dir / "policy" if (args.run_dir / "policy").is_dir() else args.run_dir
     out = args.out or args.run_dir / LEROBOT_POLICY_DIR
     try:
-        export_lerobot_policy(src, out, overwrite=args.overwrite)
+        export_lerobot_policy(src, out, overwrite=args.overwrite, temporal_ensemble=te)
     except (CsdwError, CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -66,6 +66,7 @@ class CsdwFlowPolicy(PreTrainedPolicy):
         self.config = config
         self.model = FlowMatchingPolicy(config.policy_config(), identity_stats(config))
         self._queue: deque[Tensor] = deque(maxlen=config.n_action_steps)
+        self._chunks: deque[Tensor] = deque(maxlen=config.chunk_size)
 
     def get_optim_params(self) -> dict:
         return self.parameters()
@@ -73,6 +74,7 @@ class CsdwFlowPolicy(PreTrainedPolicy):
     def reset(self) -> None:
         """Clear the queue of planned actions (call at every env reset)."""
         self._queue.clear()
+        self._chunks.clear()
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -82,7 +84,17 @@ class CsdwFlowPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """The next normalised action ``(B, D)``: the first ``n_action_steps`` of a chunk, then re-plan."""
+        """The next normalised action ``(B, D)``: the first ``n_action_steps`` of a chunk, then
+        re-plan; with ``temporal_ensemble_coeff``, the weighted mean of the targets for this
+        step of the last ``chunk_size`` chunks (one predicted per call, ACT's rule)."""
+        coeff = self.config.temporal_ensemble_coeff
+        if coeff is not None:
+            self._chunks.append(self.predict_action_chunk(batch, **kwargs))
+            n = len(self._chunks)
+            # chunk j (0 = oldest) was predicted n-1-j calls ago: its target for now is n-1-j
+            targets = torch.stack([c[:, n - 1 - j] for j, c in enumerate(self._chunks)])
+            w = torch.exp(-coeff * torch.arange(n, dtype=targets.dtype, device=targets.device))
+            return (w[:, None, None] * targets).sum(0) / w.sum()
         if not self._queue:
             chunk = self.predict_action_chunk(batch, **kwargs)[:, : self.config.n_action_steps]
             self._queue.extend(chunk.transpose(0, 1))

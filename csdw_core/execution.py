@@ -1,0 +1,96 @@
+"""How a trained chunk policy is executed in a rollout: receding horizon or temporal ensembling.
+
+A policy predicts ``H`` future joint targets per observation. Two ways to turn chunks into one
+target per control step, chosen at evaluation time (the trained weights do not change):
+
+* receding horizon (:class:`csdw_core.policy.modeling.RecedingHorizonController`): execute
+  the first ``n_action_steps`` targets of a chunk, then predict a new one;
+* temporal ensembling (:class:`TemporalEnsembleController`, ACT: Zhao et al., 2023): predict
+  a chunk at every step and execute, for the current step, the weighted mean of every chunk
+  that covers it, weight ``exp(-coeff * i)`` for the ``i``-th oldest (``i = 0``). ``coeff = 0``
+  is the plain mean; a larger ``coeff`` leans on the older predictions less. ACT's default
+  is 0.01. One chunk per step costs one flow integration per step instead of one per
+  ``n_action_steps``.
+
+The controller is the same for every supervision setting (it is a field of the evaluation
+plan, never of a setting).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+
+class TemporalEnsembleController:
+    """ACT-style temporal ensembling of a :class:`~csdw_core.policy.modeling.FlowMatchingPolicy`.
+
+    ::
+
+        step t:   chunk c_t = [a_t^t ... a_{t+H-1}^t] predicted from the observation at t
+                  target  = sum_i w_i a_t^{t_i} / sum_i w_i   over chunks t_0 < t_1 < ... <= t
+                            covering t (t - t_i < H), w_i = exp(-coeff * i), t_0 the oldest
+
+    Args:
+        policy: the trained policy (``sample_actions`` returns raw targets ``(1, H, D)``).
+        coeff: the ensembling coefficient (>= 0, finite).
+        generator: the flow noise's generator (one per trial: reruns are identical).
+    """
+
+    def __init__(self, policy: Any, coeff: float, generator: Any = None) -> None:
+        coeff = float(coeff)
+        if not math.isfinite(coeff) or coeff < 0:
+            raise ValueError(
+                f"temporal ensembling coefficient must be finite and >= 0, got {coeff}"
+            )
+        self.policy = policy
+        self.coeff = coeff
+        self.generator = generator
+        self.horizon = int(policy.config.chunk_size)
+        # weights of 1, 2, ..., H overlapping chunks (oldest first)
+        self._weights = np.exp(-coeff * np.arange(self.horizon, dtype=np.float64))
+        self._chunks: deque[tuple[int, np.ndarray]] = deque()
+        self._previous_state: np.ndarray | None = None
+        self._t = 0
+        self.replans = 0
+
+    def reset(self) -> None:
+        self._chunks.clear()
+        self._previous_state = None
+        self._t = 0
+        self.replans = 0
+
+    def act(self, obs: dict[str, Any]) -> np.ndarray:
+        """The next joint target ``(D,)`` for a gym observation (one call per env step)."""
+        import torch
+
+        from csdw_core.policy.modeling import env_observation_to_batch
+
+        device = next(self.policy.parameters()).device
+        batch = env_observation_to_batch(
+            obs, self.policy.config, device, previous_state=self._previous_state
+        )
+        with torch.no_grad():
+            chunk = self.policy.sample_actions(batch, generator=self.generator)[0]
+        self._chunks.append((self._t, chunk.cpu().numpy().astype(np.float64)))
+        self.replans += 1
+        while self._t - self._chunks[0][0] >= self.horizon:
+            self._chunks.popleft()
+        targets = np.stack([c[self._t - t0] for t0, c in self._chunks])  # oldest first
+        w = self._weights[: len(targets)]
+        self._previous_state = np.asarray(obs["agent_pos"], dtype=np.float32).copy()
+        self._t += 1
+        return ((w[:, None] * targets).sum(axis=0) / w.sum()).astype(np.float32)
+
+
+def make_controller(policy: Any, temporal_ensemble: float | None, generator: Any = None) -> Any:
+    """The rollout controller: temporal ensembling with ``temporal_ensemble`` as its
+    coefficient, or the policy's receding horizon when it is None."""
+    if temporal_ensemble is None:
+        from csdw_core.policy.modeling import RecedingHorizonController
+
+        return RecedingHorizonController(policy, generator=generator)
+    return TemporalEnsembleController(policy, temporal_ensemble, generator=generator)
