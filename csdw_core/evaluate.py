@@ -147,6 +147,111 @@ def _load_cached(policy_dir: str):
     return _POLICY_CACHE[policy_dir]
 
 
+def _trial_record(
+    task: str, seed: int, steps: int, info: dict, reached_at: dict[str, float], replans: int
+) -> dict[str, Any]:
+    """A trial's row: seed, steps, duration, success, per-stage reached flag and time."""
+    stages = TASK_STAGES[task]
+    rec: dict[str, Any] = {
+        "seed": int(seed),
+        "steps": steps,
+        "duration_s": steps / COMMAND_HZ,
+        "success": bool(info.get("is_success", stages[-1] in reached_at)),
+    }
+    for s in stages:
+        rec[s] = s in reached_at
+        rec[f"time_to_{s}_s"] = reached_at.get(s, float("nan"))
+    rec["stages_reached"] = sum(rec[s] for s in stages)
+    rec["replans"] = replans
+    return rec
+
+
+def _env_kwargs(policy) -> dict[str, Any]:
+    # render at the simulator's camera size (the size ``csdw simulate --pixels`` records);
+    # the controller resizes each frame exactly as the training frames were resized
+    return {"obs_type": "pixels_agent_pos"} if policy.config.image_keys else {}
+
+
+ROLLOUT_BATCH = 10
+"""Trials stepped in lockstep by :func:`rollout_many` (one policy call for all of them)."""
+
+
+def rollout_many(
+    policy,
+    task: str,
+    seeds: list[int],
+    *,
+    sim_config: dict | None = None,
+    max_steps: int | None = None,
+    temporal_ensemble: float | None = None,
+) -> list[dict[str, Any]]:
+    """Trials for several seeds at once: one env per seed, stepped in lockstep, and one policy
+    call per step for every trial that needs a chunk (a batch instead of one call each).
+
+    Each trial keeps its own controller and flow-noise generator (seeded with its seed, as in
+    :func:`rollout`), so a trial's noise, observations and targets are its own; the batched
+    matrix products can differ from batch-of-one ones in the last bits, so outcomes equal
+    :func:`rollout`'s up to that rounding, and reruns with the same grouping are identical.
+    Records as :func:`rollout`'s; ``wall_s`` is the group's wall time shared evenly.
+    """
+    import torch
+
+    import csdw_core.sim as sim
+    from csdw_core.execution import make_controller
+
+    stages = TASK_STAGES[task]
+    envs: list[Any] = []
+    t0 = time.perf_counter()
+    try:
+        ctls, obs, infos = [], [], []
+        for seed in seeds:
+            envs.append(sim.make_env(task, config=sim_config, **_env_kwargs(policy)))
+            ctls.append(
+                make_controller(
+                    policy, temporal_ensemble, generator=torch.Generator().manual_seed(int(seed))
+                )
+            )
+            o, info = envs[-1].reset(seed=int(seed))
+            obs.append(o)
+            infos.append(info)
+        reached: list[dict[str, float]] = [{} for _ in seeds]
+        steps = [0] * len(seeds)
+        active = list(range(len(seeds)))
+        while active:
+            need = [i for i in active if ctls[i].needs_chunk()]
+            chunks: dict[int, np.ndarray] = {}
+            if need:
+                inputs = [ctls[i].chunk_input(obs[i]) for i in need]
+                batch = {k: torch.cat([b[k] for b, _ in inputs]) for k in inputs[0][0]}
+                noise = torch.cat([z for _, z in inputs])
+                out = policy.sample_actions(batch, noise=noise).cpu().numpy()
+                chunks = {i: out[j] for j, i in enumerate(need)}
+            still = []
+            for i in active:
+                obs[i], _, terminated, truncated, infos[i] = envs[i].step(
+                    ctls[i].step(obs[i], chunks.get(i))
+                )
+                steps[i] += 1
+                for s in stages:
+                    if infos[i]["stages"].get(s) and s not in reached[i]:
+                        reached[i][s] = steps[i] / COMMAND_HZ
+                if not (
+                    terminated or truncated or (max_steps is not None and steps[i] >= max_steps)
+                ):
+                    still.append(i)
+            active = still
+    finally:
+        for env in envs:
+            env.close()
+    wall = (time.perf_counter() - t0) / max(len(seeds), 1)
+    records = []
+    for i, seed in enumerate(seeds):
+        rec = _trial_record(task, seed, steps[i], infos[i], reached[i], ctls[i].replans)
+        rec["wall_s"] = wall
+        records.append(rec)
+    return records
+
+
 def rollout(
     policy,
     task: str,
@@ -172,11 +277,7 @@ def rollout(
 
     stages = TASK_STAGES[task]
     image_keys = policy.config.image_keys
-    kw: dict[str, Any] = {}
-    if image_keys:
-        # render at the simulator's camera size (the size ``csdw simulate --pixels`` records);
-        # the controller resizes each frame exactly as the training frames were resized
-        kw["obs_type"] = "pixels_agent_pos"
+    kw = _env_kwargs(policy)
     if video_path is not None:
         kw["render_mode"] = "rgb_array"
         if not image_keys:
@@ -205,17 +306,7 @@ def rollout(
             frames.append(env.render())
     finally:
         env.close()
-    rec: dict[str, Any] = {
-        "seed": int(seed),
-        "steps": steps,
-        "duration_s": steps / COMMAND_HZ,
-        "success": bool(info.get("is_success", stages[-1] in reached_at)),
-    }
-    for s in stages:
-        rec[s] = s in reached_at
-        rec[f"time_to_{s}_s"] = reached_at.get(s, float("nan"))
-    rec["stages_reached"] = sum(rec[s] for s in stages)
-    rec["replans"] = ctl.replans
+    rec = _trial_record(task, seed, steps, info, reached_at, ctl.replans)
     rec["wall_s"] = time.perf_counter() - t0
     if video_path is not None and frames:
         _write_video(video_path, frames)
@@ -241,38 +332,30 @@ def _write_video(path: Path, frames: list[np.ndarray]) -> None:
         tmp.write_bytes(data)
 
 
-def _trial_worker(args: dict[str, Any]) -> dict[str, Any]:
-    """Pool entry point (module level, so ``spawn`` can import it)."""
+def _trial_worker(args: dict[str, Any]) -> list[dict[str, Any]]:
+    """Pool entry point (module level, so ``spawn`` can import it): one group of trials, a
+    single trial with its video, or up to :data:`ROLLOUT_BATCH` stepped in lockstep."""
     import torch
 
     torch.set_num_threads(resolve_threads(args.get("threads")))
     policy = _load_cached(args["policy_dir"])
-    video = Path(args["video"]) if args.get("video") else None
+    common = {
+        "sim_config": args.get("sim_config"),
+        "max_steps": args.get("max_steps"),
+        "temporal_ensemble": args.get("temporal_ensemble"),
+    }
+    if not args.get("video"):
+        recs = rollout_many(policy, args["task"], args["seeds"], **common)
+        return [rec | {"trial": t} for rec, t in zip(recs, args["trials"], strict=True)]
+    (seed,), (trial,) = args["seeds"], args["trials"]
+    video = Path(args["video"])
     try:
-        rec = rollout(
-            policy,
-            args["task"],
-            args["seed"],
-            sim_config=args.get("sim_config"),
-            max_steps=args.get("max_steps"),
-            video_path=video,
-            temporal_ensemble=args.get("temporal_ensemble"),
-        )
+        rec = rollout(policy, args["task"], seed, video_path=video, **common)
     except (CsdwError, RuntimeError) as exc:
-        if video is None:
-            raise
         # rendering failed (no EGL): run the trial again without the video
-        rec = rollout(
-            policy,
-            args["task"],
-            args["seed"],
-            sim_config=args.get("sim_config"),
-            max_steps=args.get("max_steps"),
-            temporal_ensemble=args.get("temporal_ensemble"),
-        )
+        rec = rollout(policy, args["task"], seed, **common)
         rec["video_error"] = str(exc)
-    rec["trial"] = args["trial"]
-    return rec
+    return [rec | {"trial": trial}]
 
 
 def _worker_init() -> None:
@@ -357,22 +440,30 @@ def evaluate(
         setting = json.loads(meta_file.read_text()).get("setting")
     _load_cached(str(policy_dir))  # fail early (and in this process) on a bad checkpoint
     n_workers = min(trials, workers or default_workers(trials))
+    common = {
+        "policy_dir": str(policy_dir),
+        "task": task,
+        "sim_config": sim_config,
+        "max_steps": max_steps,
+        "temporal_ensemble": temporal_ensemble,
+        "threads": resolve_threads(workers=n_workers),
+    }
+    n_video = min(videos, trials)
     jobs = [
-        {
-            "policy_dir": str(policy_dir),
-            "task": task,
-            "seed": seed + i,
-            "trial": i,
-            "sim_config": sim_config,
-            "max_steps": max_steps,
-            "temporal_ensemble": temporal_ensemble,
-            "threads": resolve_threads(workers=n_workers),
-            "video": str(out / "videos" / f"trial_{i:03d}_seed_{seed + i}.mp4")
-            if i < videos
-            else None,
+        common
+        | {
+            "seeds": [seed + i],
+            "trials": [i],
+            "video": str(out / "videos" / f"trial_{i:03d}_seed_{seed + i}.mp4"),
         }
-        for i in range(trials)
+        for i in range(n_video)
     ]
+    # the other trials in lockstep groups: at most ROLLOUT_BATCH each, at least one per worker
+    rest = list(range(n_video, trials))
+    size = min(ROLLOUT_BATCH, max(1, -(-len(rest) // n_workers)))
+    for k in range(0, len(rest), size):
+        group = rest[k : k + size]
+        jobs.append(common | {"seeds": [seed + i for i in group], "trials": group, "video": None})
     if videos:
         os.environ.setdefault("MUJOCO_GL", "egl")
     records: list[dict[str, Any]] = []
@@ -398,16 +489,17 @@ def evaluate(
                 threads = torch.get_num_threads()
                 try:
                     for job in jobs:
-                        records.append(_trial_worker(job))
-                        bar.advance(tid)
+                        recs = _trial_worker(job)
+                        records.extend(recs)
+                        bar.advance(tid, len(recs))
                 finally:
                     torch.set_num_threads(threads)
         else:
             ctx = mp.get_context("spawn")
             with ctx.Pool(n_workers, initializer=_worker_init) as pool:
-                for rec in pool.imap_unordered(_trial_worker, jobs):
-                    records.append(rec)
-                    bar.advance(tid)
+                for recs in pool.imap_unordered(_trial_worker, jobs):
+                    records.extend(recs)
+                    bar.advance(tid, len(recs))
     elapsed = time.perf_counter() - t0
     frame = pd.DataFrame(records).sort_values("trial").reset_index(drop=True)
     frame.insert(0, "task", task)

@@ -65,17 +65,26 @@ class TemporalEnsembleController:
 
     def act(self, obs: dict[str, Any]) -> np.ndarray:
         """The next joint target ``(D,)`` for a gym observation (one call per env step)."""
-        import torch
+        from csdw_core.policy.modeling import act_alone
 
-        from csdw_core.policy.modeling import env_observation_to_batch
+        return act_alone(self, obs)
 
-        device = next(self.policy.parameters()).device
-        batch = env_observation_to_batch(
-            obs, self.policy.config, device, previous_state=self._previous_state
-        )
-        with torch.no_grad():
-            chunk = self.policy.sample_actions(batch, generator=self.generator)[0]
-        self._chunks.append((self._t, chunk.cpu().numpy().astype(np.float64)))
+    # -- the batched protocol (csdw_core.evaluate.rollout_many) --------------------------------
+    def needs_chunk(self) -> bool:
+        """Always: a chunk per step."""
+        return True
+
+    def chunk_input(self, obs: dict[str, Any]) -> tuple[dict[str, Any], Any]:
+        """``(observation batch of 1, flow noise (1, H, D))`` for this step's chunk."""
+        from csdw_core.policy.modeling import chunk_input
+
+        return chunk_input(self.policy, obs, self._previous_state, self.generator)
+
+    def step(self, obs: dict[str, Any], chunk: np.ndarray | None) -> np.ndarray:
+        """Advance one step with the chunk ``(H, D)`` predicted from ``obs``."""
+        if chunk is None:
+            raise ValueError("temporal ensembling needs a chunk at every step")
+        self._chunks.append((self._t, np.asarray(chunk, dtype=np.float64)))
         self.replans += 1
         while self._t - self._chunks[0][0] >= self.horizon:
             self._chunks.popleft()

@@ -243,9 +243,15 @@ class FlowMatchingPolicy(nn.Module):
     # -- inference -----------------------------------------------------------------------------
     @torch.no_grad()
     def sample_actions(
-        self, batch: dict[str, Tensor], generator: torch.Generator | None = None
+        self,
+        batch: dict[str, Tensor],
+        generator: torch.Generator | None = None,
+        noise: Tensor | None = None,
     ) -> Tensor:
         """Euler-integrate the flow from noise to a raw action chunk ``(B, H, D)``.
+
+        ``noise``: the source sample ``(B, H, D)`` (before ``noise_scale``); drawn from
+        ``generator`` when None.
 
         The same integration as calling :meth:`velocity_field` at every Euler step, with the
         first layer's input split by hand: the observation's and the flow time's share of it
@@ -256,7 +262,11 @@ class FlowMatchingPolicy(nn.Module):
         obs_feat = self.encode_observation(batch)
         b = obs_feat.shape[0]
         h, d = self.config.chunk_size, self.action_dim
-        a = torch.randn((b, h, d), generator=generator, device="cpu").to(obs_feat.device)
+        if noise is None:
+            noise = torch.randn((b, h, d), generator=generator, device="cpu")
+        elif tuple(noise.shape) != (b, h, d):
+            raise ValueError(f"noise must have shape {(b, h, d)}, got {tuple(noise.shape)}")
+        a = noise.to(obs_feat.device, torch.float32)
         if self.config.noise_scale != 1.0:
             a = a * self.config.noise_scale
         steps = self.config.flow_steps
@@ -365,13 +375,46 @@ class RecedingHorizonController:
 
     def act(self, obs: dict[str, Any]) -> np.ndarray:
         """The next joint target ``(D,)`` for a gym observation (one call per env step)."""
-        if not self._queue:
-            device = next(self.policy.parameters()).device
-            batch = env_observation_to_batch(
-                obs, self.policy.config, device, previous_state=self._previous_state
-            )
-            chunk = self.policy.sample_actions(batch, generator=self.generator)[0]
-            self._queue.extend(chunk[: self.n_action_steps].cpu().numpy().astype(np.float32))
+        return act_alone(self, obs)
+
+    # -- the batched protocol (several trials share one policy call: evaluate.rollout_many) --
+    def needs_chunk(self) -> bool:
+        """Whether this step re-plans."""
+        return not self._queue
+
+    def chunk_input(self, obs: dict[str, Any]) -> tuple[dict[str, Tensor], Tensor]:
+        """``(observation batch of 1, flow noise (1, H, D))`` for this step's chunk; the noise
+        comes from this controller's generator, as in :meth:`act`."""
+        return chunk_input(self.policy, obs, self._previous_state, self.generator)
+
+    def step(self, obs: dict[str, Any], chunk: np.ndarray | None) -> np.ndarray:
+        """Advance one step, given the chunk ``(H, D)`` predicted for it when :meth:`needs_chunk`."""
+        if chunk is not None:
+            self._queue.extend(np.asarray(chunk[: self.n_action_steps], dtype=np.float32))
             self.replans += 1
         self._previous_state = np.asarray(obs["agent_pos"], dtype=np.float32).copy()
         return self._queue.popleft()
+
+
+def chunk_input(
+    policy: FlowMatchingPolicy,
+    obs: dict[str, Any],
+    previous_state: np.ndarray | None,
+    generator: torch.Generator | None,
+) -> tuple[dict[str, Tensor], Tensor]:
+    """One observation's batch of 1 and its flow noise ``(1, H, D)`` (drawn from ``generator``)."""
+    device = next(policy.parameters()).device
+    batch = env_observation_to_batch(obs, policy.config, device, previous_state=previous_state)
+    noise = torch.randn(
+        (1, policy.config.chunk_size, policy.action_dim), generator=generator, device="cpu"
+    )
+    return batch, noise
+
+
+def act_alone(controller: Any, obs: dict[str, Any]) -> np.ndarray:
+    """One controller's step with its own policy call (the batch-of-one form of the protocol)."""
+    chunk = None
+    if controller.needs_chunk():
+        batch, noise = controller.chunk_input(obs)
+        chunk = controller.policy.sample_actions(batch, noise=noise)[0].cpu().numpy()
+    return controller.step(obs, chunk)

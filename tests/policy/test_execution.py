@@ -23,11 +23,12 @@ class _ClockPolicy(torch.nn.Module):
         super().__init__()
         self.config = PolicyConfig(chunk_size=horizon, n_action_steps=1)
         self.dim = dim
+        self.action_dim = dim
         self.calls = 0
         self._p = torch.nn.Parameter(torch.zeros(1))
         self.seen_deltas: list[np.ndarray] = []
 
-    def sample_actions(self, batch, generator=None):
+    def sample_actions(self, batch, generator=None, noise=None):
         self.seen_deltas.append(batch.get("observation.state_delta"))
         k = self.calls
         self.calls += 1
@@ -125,3 +126,45 @@ def test_cli_refuses_a_negative_coefficient(tmp_path):
     )
     assert res.exit_code == 2
     assert "--temporal-ensemble" in res.output
+
+
+def _real_policy(temporal: bool):
+    from csdw_core.policy.modeling import FlowMatchingPolicy, NormStats
+
+    rng = np.random.default_rng(0)
+    stats = NormStats.compute(
+        {
+            "observation.state": rng.normal(size=(50, 4)),
+            "observation.state_delta": 0.01 * rng.normal(size=(50, 4)),
+            "action": rng.normal(size=(50, 4)),
+        }
+    )
+    torch.manual_seed(0)
+    cfg = PolicyConfig(chunk_size=5, n_action_steps=2, hidden_dim=16, state_delta=True)
+    return FlowMatchingPolicy(cfg, stats).eval()
+
+
+@pytest.mark.parametrize("coeff", [None, 0.01])
+def test_batched_protocol_gives_each_trial_its_own_targets(coeff):
+    """Three trials sharing one policy call per step get the targets each would get alone."""
+    policy = _real_policy(coeff is not None)
+    rng = np.random.default_rng(1)
+    seeds = [3, 4, 5]
+    alone = [make_controller(policy, coeff, torch.Generator().manual_seed(s)) for s in seeds]
+    together = [make_controller(policy, coeff, torch.Generator().manual_seed(s)) for s in seeds]
+    for _ in range(7):
+        obs = [{"agent_pos": rng.normal(size=4).astype(np.float32)} for _ in seeds]
+        want = [c.act(o) for c, o in zip(alone, obs, strict=True)]
+        need = [i for i, c in enumerate(together) if c.needs_chunk()]
+        chunks = {}
+        if need:
+            inputs = [together[i].chunk_input(obs[i]) for i in need]
+            batch = {k: torch.cat([b[k] for b, _ in inputs]) for k in inputs[0][0]}
+            out = policy.sample_actions(batch, noise=torch.cat([z for _, z in inputs])).numpy()
+            chunks = {i: out[j] for j, i in enumerate(need)}
+        got = [c.step(o, chunks.get(i)) for i, (c, o) in enumerate(zip(together, obs, strict=True))]
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-6)
+    assert [c.replans for c in together] == [c.replans for c in alone]
+    # the seeds matter: the three trials did not get the same targets
+    assert not np.allclose(got[0], got[1])

@@ -164,3 +164,20 @@ def test_evaluate_with_temporal_ensembling_in_the_real_env(tmp_path):
     assert json.loads((s.out_dir / "eval.json").read_text())["temporal_ensemble"] == 0.01
     again = evaluate(run, "cable_insertion", out_dir=tmp_path / "again", **kw)
     assert s.trials_path.read_bytes() == again.trials_path.read_bytes()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("coeff", [None, 0.01])
+def test_rollout_many_matches_one_trial_at_a_time(tmp_path, coeff):
+    """Lockstep trials (one policy call per step for all) reproduce the one-at-a-time records."""
+    from csdw_core.evaluate import rollout, rollout_many
+    from csdw_core.policy.checkpoint import load_policy
+
+    policy = load_policy(_home_policy(tmp_path) / "policy")
+    kw = dict(max_steps=25, temporal_ensemble=coeff)
+    many = rollout_many(policy, "cable_insertion", [11, 12, 13], **kw)
+    alone = [rollout(policy, "cable_insertion", s, **kw) for s in (11, 12, 13)]
+    for a, b in zip(many, alone, strict=True):
+        a.pop("wall_s"), b.pop("wall_s")
+        assert a == pytest.approx(b, nan_ok=True)
+    assert [r["replans"] for r in many] == ([25] * 3 if coeff else [5] * 3)

@@ -67,7 +67,7 @@ def test_the_controller_feeds_the_change_since_the_previous_step(synth):
     policy = FlowMatchingPolicy(cfg, ts.norm_stats())
     seen = []
 
-    def spy(batch, generator=None):
+    def spy(batch, generator=None, noise=None):
         seen.append(batch[OBS_STATE_DELTA][0].numpy().copy())
         return torch.zeros(1, H, ts.action_dim)
 
