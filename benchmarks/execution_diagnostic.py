@@ -29,6 +29,7 @@ VALIDATION_SEED = 50_000
 
 def _controller(policy: Any, variant: str, generator: Any) -> tuple[Any, Any]:
     """``(policy with the variant's config, controller)``."""
+    from csdw_core.execution import TemporalEnsembleController
     from csdw_core.policy.modeling import RecedingHorizonController
 
     base = getattr(policy, "_diagnostic_base_config", policy.config)
@@ -48,35 +49,9 @@ def _controller(policy: Any, variant: str, generator: Any) -> tuple[Any, Any]:
         coeff, _, stride = body.partition("s")
         if flow_steps:
             policy.config = base.model_copy(update={"flow_steps": int(flow_steps)})
-        ctl = _Strided(policy, float(coeff), generator, int(stride or 1))
-        return policy, ctl
+        every = int(stride or 1)
+        return policy, TemporalEnsembleController(policy, float(coeff), generator, every=every)
     raise SystemExit(f"unknown variant {variant!r}")
-
-
-class _Strided:
-    """Temporal ensembling that predicts a new chunk only every ``stride`` steps."""
-
-    def __init__(self, policy: Any, coeff: float, generator: Any, stride: int) -> None:
-        from csdw_core.execution import TemporalEnsembleController
-
-        self.inner = TemporalEnsembleController(policy, coeff, generator=generator)
-        self.stride = stride
-        self.replans = 0
-
-    def act(self, obs: dict) -> np.ndarray:
-        inner = self.inner
-        if inner._t % self.stride == 0:
-            out = inner.act(obs)
-        else:  # ensemble the chunks already predicted, without a new one
-            while inner._t - inner._chunks[0][0] >= inner.horizon:
-                inner._chunks.popleft()
-            targets = np.stack([c[inner._t - t0] for t0, c in inner._chunks])
-            w = inner._weights[: len(targets)]
-            inner._previous_state = np.asarray(obs["agent_pos"], dtype=np.float32).copy()
-            inner._t += 1
-            out = ((w[:, None] * targets).sum(axis=0) / w.sum()).astype(np.float32)
-        self.replans = inner.replans
-        return out
 
 
 def _job(args: tuple[str, str, str, int]) -> tuple[str, str, dict]:

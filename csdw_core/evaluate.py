@@ -198,6 +198,7 @@ def rollout_many(
 
     import csdw_core.sim as sim
     from csdw_core.execution import make_controller
+    from csdw_core.policy.modeling import step_all
 
     stages = TASK_STAGES[task]
     envs: list[Any] = []
@@ -218,19 +219,10 @@ def rollout_many(
         steps = [0] * len(seeds)
         active = list(range(len(seeds)))
         while active:
-            need = [i for i in active if ctls[i].needs_chunk()]
-            chunks: dict[int, np.ndarray] = {}
-            if need:
-                inputs = [ctls[i].chunk_input(obs[i]) for i in need]
-                batch = {k: torch.cat([b[k] for b, _ in inputs]) for k in inputs[0][0]}
-                noise = torch.cat([z for _, z in inputs])
-                out = policy.sample_actions(batch, noise=noise).cpu().numpy()
-                chunks = {i: out[j] for j, i in enumerate(need)}
+            targets = step_all(policy, [ctls[i] for i in active], [obs[i] for i in active])
             still = []
-            for i in active:
-                obs[i], _, terminated, truncated, infos[i] = envs[i].step(
-                    ctls[i].step(obs[i], chunks.get(i))
-                )
+            for i, target in zip(active, targets, strict=True):
+                obs[i], _, terminated, truncated, infos[i] = envs[i].step(target)
                 steps[i] += 1
                 for s in stages:
                     if infos[i]["stages"].get(s) and s not in reached[i]:

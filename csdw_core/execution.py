@@ -38,14 +38,19 @@ class TemporalEnsembleController:
         policy: the trained policy (``sample_actions`` returns raw targets ``(1, H, D)``).
         coeff: the ensembling coefficient (>= 0, finite).
         generator: the flow noise's generator (one per trial: reruns are identical).
+        every: predict a new chunk every ``every`` steps only (1 = ACT's rule; larger values
+            ensemble the chunks already predicted in between, at less compute).
     """
 
-    def __init__(self, policy: Any, coeff: float, generator: Any = None) -> None:
+    def __init__(self, policy: Any, coeff: float, generator: Any = None, every: int = 1) -> None:
         coeff = float(coeff)
         if not math.isfinite(coeff) or coeff < 0:
             raise ValueError(
                 f"temporal ensembling coefficient must be finite and >= 0, got {coeff}"
             )
+        if not 1 <= every <= policy.config.chunk_size:
+            raise ValueError(f"every must be in [1, {policy.config.chunk_size}], got {every}")
+        self.every = int(every)
         self.policy = policy
         self.coeff = coeff
         self.generator = generator
@@ -71,8 +76,8 @@ class TemporalEnsembleController:
 
     # -- the batched protocol (csdw_core.evaluate.rollout_many) --------------------------------
     def needs_chunk(self) -> bool:
-        """Always: a chunk per step."""
-        return True
+        """On every ``every``-th step (every step by default)."""
+        return self._t % self.every == 0
 
     def chunk_input(self, obs: dict[str, Any]) -> tuple[dict[str, Any], Any]:
         """``(observation batch of 1, flow noise (1, H, D))`` for this step's chunk."""
@@ -81,11 +86,12 @@ class TemporalEnsembleController:
         return chunk_input(self.policy, obs, self._previous_state, self.generator)
 
     def step(self, obs: dict[str, Any], chunk: np.ndarray | None) -> np.ndarray:
-        """Advance one step with the chunk ``(H, D)`` predicted from ``obs``."""
-        if chunk is None:
-            raise ValueError("temporal ensembling needs a chunk at every step")
-        self._chunks.append((self._t, np.asarray(chunk, dtype=np.float64)))
-        self.replans += 1
+        """Advance one step, with the chunk ``(H, D)`` predicted from ``obs`` when :meth:`needs_chunk`."""
+        if chunk is not None:
+            self._chunks.append((self._t, np.asarray(chunk, dtype=np.float64)))
+            self.replans += 1
+        elif self.needs_chunk():
+            raise ValueError(f"step {self._t} re-plans: it needs a chunk")
         while self._t - self._chunks[0][0] >= self.horizon:
             self._chunks.popleft()
         targets = np.stack([c[self._t - t0] for t0, c in self._chunks])  # oldest first

@@ -293,24 +293,6 @@ class FlowMatchingPolicy(nn.Module):
             x = x + dt * v
         return self._unnorm(ACTION, x.reshape(b, h, d))
 
-    @torch.no_grad()
-    def sample_actions_stepwise(
-        self, batch: dict[str, Tensor], generator: torch.Generator | None = None
-    ) -> Tensor:
-        """:meth:`sample_actions` through :meth:`velocity_field` at every step (the reference)."""
-        obs_feat = self.encode_observation(batch)
-        b = obs_feat.shape[0]
-        shape = (b, self.config.chunk_size, self.action_dim)
-        a = torch.randn(shape, generator=generator, device="cpu").to(obs_feat.device)
-        if self.config.noise_scale != 1.0:
-            a = a * self.config.noise_scale
-        steps = self.config.flow_steps
-        dt = 1.0 / steps
-        for k in range(steps):
-            tau = torch.full((b,), k * dt, device=obs_feat.device)
-            a = a + dt * self.velocity_field(a, tau, obs_feat).float()
-        return self._unnorm(ACTION, a)
-
 
 def env_observation_to_batch(
     obs: dict[str, Any],
@@ -411,10 +393,23 @@ def chunk_input(
     return batch, noise
 
 
+def step_all(
+    policy: FlowMatchingPolicy, controllers: list[Any], observations: list[dict[str, Any]]
+) -> list[np.ndarray]:
+    """One step of several controllers of ``policy`` (one trial each): every controller that
+    re-plans gets its chunk from a single batched policy call, with its own noise."""
+    need = [i for i, c in enumerate(controllers) if c.needs_chunk()]
+    chunks: dict[int, np.ndarray] = {}
+    if need:
+        inputs = [controllers[i].chunk_input(observations[i]) for i in need]
+        batch = {k: torch.cat([b[k] for b, _ in inputs]) for k in inputs[0][0]}
+        noise = torch.cat([z for _, z in inputs])
+        out = policy.sample_actions(batch, noise=noise).cpu().numpy()
+        chunks = {i: out[j] for j, i in enumerate(need)}
+    pairs = enumerate(zip(controllers, observations, strict=True))
+    return [c.step(o, chunks.get(i)) for i, (c, o) in pairs]
+
+
 def act_alone(controller: Any, obs: dict[str, Any]) -> np.ndarray:
-    """One controller's step with its own policy call (the batch-of-one form of the protocol)."""
-    chunk = None
-    if controller.needs_chunk():
-        batch, noise = controller.chunk_input(obs)
-        chunk = controller.policy.sample_actions(batch, noise=noise)[0].cpu().numpy()
-    return controller.step(obs, chunk)
+    """One controller's step with its own policy call (the batch-of-one form of :func:`step_all`)."""
+    return step_all(controller.policy, [controller], [obs])[0]

@@ -13,7 +13,7 @@ from csdw_core.errors import ConfigError
 from csdw_core.evaluate import evaluate
 from csdw_core.execution import TemporalEnsembleController, make_controller
 from csdw_core.policy.configuration import PolicyConfig
-from csdw_core.policy.modeling import RecedingHorizonController
+from csdw_core.policy.modeling import RecedingHorizonController, step_all
 
 
 class _ClockPolicy(torch.nn.Module):
@@ -41,11 +41,12 @@ def _obs(x: float = 0.0) -> dict:
     return {"agent_pos": np.full(2, x, dtype=np.float32)}
 
 
-def _expected(t: int, horizon: int, coeff: float) -> float:
-    """Hand-written ACT rule: chunks from calls max(0, t-H+1)..t, target t - k of call k."""
-    ks = list(range(max(0, t - horizon + 1), t + 1))  # oldest first
-    vals = [100.0 * k + (t - k) for k in ks]
-    w = [math.exp(-coeff * i) for i in range(len(ks))]
+def _expected(t: int, horizon: int, coeff: float, every: int = 1) -> float:
+    """Hand-written ACT rule: chunks predicted at steps t0 = 0, every, 2 every, ... (call
+    t0 // every) within t-H+1..t, target t - t0 of each, oldest first."""
+    t0s = [t0 for t0 in range(0, t + 1, every) if t - t0 < horizon]
+    vals = [100.0 * (t0 // every) + (t - t0) for t0 in t0s]
+    w = [math.exp(-coeff * i) for i in range(len(t0s))]
     return sum(wi * v for wi, v in zip(w, vals, strict=True)) / sum(w)
 
 
@@ -63,6 +64,21 @@ def test_temporal_ensemble_is_the_weighted_mean_of_covering_chunks(coeff):
     assert _expected(5, 4, 0.0) == np.mean([100 * k + 5 - k for k in (2, 3, 4, 5)])
     ctl.reset()
     assert ctl.act(_obs()) == pytest.approx(np.full(2, 100.0 * policy.calls - 100.0))
+
+
+@pytest.mark.parametrize("every", [2, 3])
+def test_temporal_ensemble_every_k_steps_ensembles_the_chunks_in_between(every):
+    horizon = 4
+    policy = _ClockPolicy(horizon)
+    ctl = TemporalEnsembleController(policy, 0.5, every=every)
+    for t in range(11):
+        got = ctl.act(_obs())
+        assert got == pytest.approx(np.full(2, _expected(t, horizon, 0.5, every)), rel=1e-6)
+    assert ctl.replans == policy.calls == len(range(0, 11, every))
+    with pytest.raises(ValueError, match="needs a chunk"):
+        TemporalEnsembleController(policy, 0.5, every=every).step(_obs(), None)
+    with pytest.raises(ValueError, match="every"):
+        TemporalEnsembleController(policy, 0.5, every=horizon + 1)
 
 
 def test_temporal_ensemble_passes_the_state_delta():
@@ -155,14 +171,7 @@ def test_batched_protocol_gives_each_trial_its_own_targets(coeff):
     for _ in range(7):
         obs = [{"agent_pos": rng.normal(size=4).astype(np.float32)} for _ in seeds]
         want = [c.act(o) for c, o in zip(alone, obs, strict=True)]
-        need = [i for i, c in enumerate(together) if c.needs_chunk()]
-        chunks = {}
-        if need:
-            inputs = [together[i].chunk_input(obs[i]) for i in need]
-            batch = {k: torch.cat([b[k] for b, _ in inputs]) for k in inputs[0][0]}
-            out = policy.sample_actions(batch, noise=torch.cat([z for _, z in inputs])).numpy()
-            chunks = {i: out[j] for j, i in enumerate(need)}
-        got = [c.step(o, chunks.get(i)) for i, (c, o) in enumerate(zip(together, obs, strict=True))]
+        got = step_all(policy, together, obs)
         for g, w in zip(got, want, strict=True):
             np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-6)
     assert [c.replans for c in together] == [c.replans for c in alone]

@@ -228,6 +228,18 @@ def test_policy_saved_without_parameterization_loads_as_velocity(ts, tmp_path):
     assert load_policy(d).config.parameterization == "velocity"
 
 
+def _stepwise(policy, batch, generator):
+    """The reference integration: :meth:`velocity_field` called at every Euler step."""
+    obs_feat = policy.encode_observation(batch)
+    b = obs_feat.shape[0]
+    a = torch.randn((b, policy.config.chunk_size, policy.action_dim), generator=generator)
+    a = a * policy.config.noise_scale
+    dt = 1.0 / policy.config.flow_steps
+    for k in range(policy.config.flow_steps):
+        a = a + dt * policy.velocity_field(a, torch.full((b,), k * dt), obs_feat).float()
+    return policy._unnorm("action", a)
+
+
 @pytest.mark.parametrize("parameterization", ["sample", "velocity"])
 @pytest.mark.parametrize("noise_scale", [1.0, 0.3])
 def test_sample_actions_equals_the_stepwise_integration(ts, parameterization, noise_scale):
@@ -244,7 +256,7 @@ def test_sample_actions_equals_the_stepwise_integration(ts, parameterization, no
     policy = FlowMatchingPolicy(cfg, ts.norm_stats()).eval()
     batch = ts.get_batch(np.arange(6))
     fast = policy.sample_actions(batch, generator=torch.Generator().manual_seed(3))
-    ref = policy.sample_actions_stepwise(batch, generator=torch.Generator().manual_seed(3))
+    ref = _stepwise(policy, batch, torch.Generator().manual_seed(3))
     assert fast.shape == (6, H, policy.action_dim)
     torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)
     # and it is not the same chunk for another noise draw (the noise is used)
