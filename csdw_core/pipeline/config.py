@@ -392,7 +392,9 @@ PROFILES: dict[str, dict[str, Any]] = {
         },
         "chunk_episodes": 10,
     },
-    # `make reproduce-table1 PROFILE=full`: the paper's demonstration and trial counts.
+    # `make reproduce-table1 PROFILE=full`: the paper's demonstration and trial counts with
+    # the quick profile's policy, training (32k steps x batch 64, three seeds, one torch
+    # thread) and execution, so the two tables differ only in data and trial counts.
     "full": {
         "source": {
             "kind": "sim",
@@ -402,14 +404,15 @@ PROFILES: dict[str, dict[str, Any]] = {
         "train": {
             "settings": list(SETTINGS),
             "seeds": [0, 1, 2],
-            "steps": 20000,
+            "steps": 32000,
             "num_threads": 1,
             "policy": {"state_delta": True},
         },
         "evaluation": {
             "trials": {"cable_insertion": 35, "connector_mating": 30, "package_transfer": 30},
-            "videos": 2,
-            "chunk": 5,
+            "videos": 1,
+            "video_settings": ["csdw"],
+            "chunk": 10,
             "temporal_ensemble": 0.01,
         },
         "chunk_episodes": 50,
@@ -434,8 +437,9 @@ PROFILES: dict[str, dict[str, Any]] = {
         },
         "evaluation": {
             "trials": {"cable_insertion": 50, "connector_mating": 50, "package_transfer": 50},
-            "videos": 2,
-            "chunk": 5,
+            "videos": 1,
+            "video_settings": ["csdw"],
+            "chunk": 10,
             "temporal_ensemble": 0.01,
         },
         "chunk_episodes": 50,
