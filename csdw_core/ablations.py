@@ -203,7 +203,9 @@ ABLATION_PROFILES: dict[str, dict[str, Any]] = {
         },
         "report_dir": "reports/ablations-tiny",
     },
-    # `make ablations` (default): sized to finish within an hour on two cores.
+    # `make ablations` (default): sized to finish within an hour on two cores. Table 1's
+    # quick data, policy, training, trial seeds and execution throughout (its stages are
+    # reused when they exist); the learned mechanism points train training seed 0 only.
     "quick": {
         "profile": "quick",
         "base": {"profile": "quick"},
@@ -212,9 +214,9 @@ ABLATION_PROFILES: dict[str, dict[str, Any]] = {
             "task": "cable_insertion",
             "stiffness_scale": [1.0, 4.0, 8.0],
             "overrides": {
-                "source": {"tasks": ["cable_insertion"], "episodes": 40},
-                "train": {"settings": ["state", "command"], "steps": 6000},
-                "evaluation": {"trials": 20, "videos": 0},
+                "source": {"tasks": ["cable_insertion"]},
+                "train": {"settings": ["state", "command"], "seeds": [0]},
+                "evaluation": {"videos": 0},
             },
         },
         "weighting": {
@@ -419,56 +421,92 @@ def prepare(config: PipelineConfig, task: str, ex: driver.Executor) -> Prepared:
     return Prepared(ing.dataset, cal.calibration, wts.weights, lab.labels, phases)
 
 
-def learn(
-    config: PipelineConfig, task: str, setting: str, data: Prepared, ex: driver.Executor
-) -> pd.DataFrame:
-    """Train ``setting`` on every training seed of ``config`` and roll each policy out.
+@dataclass(frozen=True)
+class LearnJob:
+    """One setting to train on every training seed of ``config`` and roll out on ``task``."""
 
-    Returns the trials (``train_seed``, ``seed`` = trial seed, one bool column per
-    stage), on the trial seeds every setting and variant shares.
+    config: PipelineConfig
+    task: str
+    setting: str
+    data: Prepared
+
+
+def learn_many(jobs: Sequence[LearnJob], ex: driver.Executor) -> list[pd.DataFrame]:
+    """Train every job's setting on every training seed and roll each policy out.
+
+    All trainings of all jobs go to the executor as one map, then all evaluations as
+    one map, so a sweep keeps every worker busy (one job's three seeds would leave one
+    of two workers idle half the time). Returns, per job, its trials (``train_seed``,
+    ``seed`` = trial seed, one bool column per stage) on the trial seeds every setting
+    and variant shares.
     """
     from csdw_core.pipeline.stages import evaluate, summary, train
 
-    work = str(Path(config.work_dir).resolve())
-    seeds = list(config.train.seeds)
-    trained = ex.map(
+    runs = [(j, seed) for j in jobs for seed in j.config.train.seeds]
+    trained = _map_by_group(
+        ex,
         "train",
-        work,
-        task,
         [
-            train.Params(
-                dataset=data.dataset,
-                labels=data.labels,
-                weights=data.weights,
-                setting=setting,
-                config=config.train.run_config(seed),
+            (
+                j,
+                train.Params(
+                    dataset=j.data.dataset,
+                    labels=j.data.labels,
+                    weights=j.data.weights,
+                    setting=j.setting,
+                    config=j.config.train.run_config(seed),
+                ),
             )
-            for seed in seeds
+            for j, seed in runs
         ],
     )
-    frames = []
-    groups = store.chunks(config.evaluation.seeds_for(task), config.evaluation.chunk)
-    for seed, tr in zip(seeds, trained, strict=True):
-        evals = ex.map(
-            "evaluate",
-            work,
-            task,
-            [
-                evaluate.Params(
-                    run_dir=tr.run_dir,
-                    task=task,
-                    seeds=tuple(g),
-                    sim=config.sim,
-                    temporal_ensemble=config.evaluation.temporal_ensemble,
+    evals_in = []
+    for (j, _), tr in zip(runs, trained, strict=True):
+        groups = store.chunks(j.config.evaluation.seeds_for(j.task), j.config.evaluation.chunk)
+        for g in groups:
+            evals_in.append(
+                (
+                    j,
+                    evaluate.Params(
+                        run_dir=tr.run_dir,
+                        task=j.task,
+                        seeds=tuple(g),
+                        sim=j.config.sim,
+                        temporal_ensemble=j.config.evaluation.temporal_ensemble,
+                    ),
                 )
-                for g in groups
-            ],
-        )
-        summ = ex.run(
-            "summary", work, task, summary.Params(task=task, parts=tuple(e.trials for e in evals))
-        )
-        frames.append(pd.read_parquet(summ.trials).assign(train_seed=seed))
-    return pd.concat(frames, ignore_index=True)
+            )
+    evals = iter(_map_by_group(ex, "evaluate", evals_in))
+    frames: dict[int, list[pd.DataFrame]] = {i: [] for i in range(len(jobs))}
+    index = {id(j): i for i, j in enumerate(jobs)}
+    for j, seed in runs:
+        n = len(store.chunks(j.config.evaluation.seeds_for(j.task), j.config.evaluation.chunk))
+        parts = tuple(next(evals).trials for _ in range(n))
+        work = str(Path(j.config.work_dir).resolve())
+        summ = ex.run("summary", work, j.task, summary.Params(task=j.task, parts=parts))
+        frames[index[id(j)]].append(pd.read_parquet(summ.trials).assign(train_seed=seed))
+    return [pd.concat(frames[i], ignore_index=True) for i in range(len(jobs))]
+
+
+def _map_by_group(
+    ex: driver.Executor, stage: str, items: Sequence[tuple[LearnJob, StageParams]]
+) -> list[StageResult]:
+    """``ex.map`` over ``items`` (job, params), keeping their order: one map call per
+    (work dir, task) group (the sweeps call it with one group)."""
+    keys = list(dict.fromkeys((str(Path(j.config.work_dir).resolve()), j.task) for j, _ in items))
+    if len(keys) == 1:
+        work, task = keys[0]
+        return list(ex.map(stage, work, task, [p for _, p in items]))
+    out: list[StageResult | None] = [None] * len(items)
+    for work, task in keys:
+        idx = [
+            i
+            for i, (j, _) in enumerate(items)
+            if (str(Path(j.config.work_dir).resolve()), j.task) == (work, task)
+        ]
+        for i, r in zip(idx, ex.map(stage, work, task, [items[i][1] for i in idx]), strict=True):
+            out[i] = r
+    return [r for r in out if r is not None]
 
 
 # --------------------------------------------------------------------------- the sweeps
@@ -528,13 +566,19 @@ def run_mechanism(
 
     spec = plan.mechanism
     rows = []
+    points = []
     for s in spec.stiffness_scale:
         sim = sim_at(plan.base.sim, spec.task, "stiffness_scale", s)
         config = _with(plan.base, deep_merge(dict(spec.overrides), {"sim": sim.model_dump()}))
-        data = prepare(config, spec.task, ex)
-        trials = {
-            setting: learn(config, spec.task, setting, data, ex) for setting in ("state", "command")
-        }
+        points.append((s, sim, config, prepare(config, spec.task, ex)))
+    jobs = [
+        LearnJob(config, spec.task, setting, data)
+        for _, _, config, data in points
+        for setting in ("state", "command")
+    ]
+    learned = iter(learn_many(jobs, ex))
+    for s, sim, config, _ in points:
+        trials = {setting: next(learned) for setting in ("state", "command")}
         table = arm_trials(trials, spec.task)
         final = TASK_STAGES[spec.task][-1]
         paired = paired_table(table, [spec.task], [("command", "state")])
@@ -625,19 +669,20 @@ def run_learned(
 ) -> dict[str, pd.DataFrame]:
     """Learned success of the trained variants, paired with ``default`` (same seeds and trials).
 
-    ``done(tables)`` is called after each variant (the report is rewritten there).
+    ``done(tables)`` is called after each task (the report is rewritten there).
     """
     from csdw_core.report import paired_table
 
     _, learned_arms = _weighting_arms(plan)
     learned: dict[str, dict[str, pd.DataFrame]] = {}
     for task in plan.weighting.learned_tasks:
+        jobs = []
         for name in learned_arms:
             config = _arm_config(plan.base, name)
-            data = prepare(config, task, ex)
-            learned.setdefault(task, {})[name] = learn(config, task, ARMS[name].setting, data, ex)
-            if done is not None:
-                done({t: arm_trials(v, t) for t, v in learned.items()})
+            jobs.append(LearnJob(config, task, ARMS[name].setting, prepare(config, task, ex)))
+        learned[task] = dict(zip(learned_arms, learn_many(jobs, ex), strict=True))
+        if done is not None:
+            done({t: arm_trials(v, t) for t, v in learned.items()})
     tables = {task: arm_trials(t, task) for task, t in learned.items()}
     for task, table in tables.items():
         rates = arm_rates(table, task)

@@ -326,14 +326,16 @@ def _learned_mechanism_lines(res: Results) -> list[str]:
     if mech.empty:
         return [*lines, "Not run (or not finished).", ""]
     lines += [
-        "| Task | K scale | margin | State | Command | gap [95% CI] | McNemar p | trials | demos | steps |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| Task | K scale | margin | State | Command | gap [95% CI] | McNemar p | trials "
+        "| demos | steps | training seeds |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in mech.itertuples():
         lines.append(
             f"| {r.task} | {r.stiffness_scale:g} | {_num(r.margin)} | {_pct(r.state_rate)} | "
             f"{_pct(r.command_rate)} | {100 * r.gap:+.0f} [{100 * r.gap_low:+.0f}, "
-            f"{100 * r.gap_high:+.0f}] | {r.p:.3g} | {int(r.trials)} | {r.episodes} | {r.steps} |"
+            f"{100 * r.gap_high:+.0f}] | {r.p:.3g} | {int(r.trials)} | {r.episodes} | {r.steps} | "
+            f"{int(r.train_seeds)} |"
         )
     closed = mech[(mech.gap_low <= 0)]
     open_ = mech[(mech.gap_low > 0)]

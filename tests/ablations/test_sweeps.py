@@ -139,6 +139,7 @@ def test_tiny_sweep_through_the_flow_logs_one_run_per_point(harness, tmp_path, m
             "seat_travel": [],
             "latch_force": [],
         },
+        mechanism={"task": "cable_insertion", "stiffness_scale": [1.0, 8.0]},
         weighting={
             "arms": ["gamma=2"],
             "tasks": ["cable_insertion"],
@@ -163,6 +164,15 @@ def test_tiny_sweep_through_the_flow_logs_one_run_per_point(harness, tmp_path, m
     assert by_scale["8.0"].data.metrics["state_rate"] == 1.0
     assert by_scale["0.5"].data.metrics["state_rate"] == 0.0
 
+    mechanism = {
+        r.data.params["stiffness_scale"]: r for r in _runs(client, "csdw-ablations/mechanism")
+    }
+    assert set(mechanism) == {"1.0", "8.0"}
+    for r in mechanism.values():
+        assert r.data.params["train_seeds"] == "1" and r.data.params["steps"] == "4"
+        assert {"state_rate", "command_rate", "gap", "p", "margin"} <= set(r.data.metrics)
+    assert mechanism["8.0"].data.metrics["k_ax"] > 4 * mechanism["1.0"].data.metrics["k_ax"]
+
     weighting = {r.info.run_name: r for r in _runs(client, "csdw-ablations/weighting")}
     assert set(weighting) == {"default", "gamma=2"}
     assert weighting["gamma=2"].data.params["gamma"] == "2.0"
@@ -178,4 +188,53 @@ def test_tiny_sweep_through_the_flow_logs_one_run_per_point(harness, tmp_path, m
     assert {"report/ablations.md", "report/gap_vs_margin.png"} <= artifacts
     report = (Path(plan.report_dir) / "ablations.md").read_text()
     assert "connector_mating | stiffness_scale | 8 " in report
+    assert "| cable_insertion | 8 |" in report  # the learned mechanism row at stiffness x8
     assert (Path(plan.report_dir) / "localisation_cable_insertion.png").stat().st_size > 0
+
+
+class _Recording(ablations.InlineExecutor):
+    """Runs every stage inline and records each map call's stage and params."""
+
+    def __init__(self) -> None:
+        self.maps: list[tuple[str, list]] = []
+
+    def map(self, stage, work, group, params):
+        self.maps.append((stage, list(params)))
+        return super().map(stage, work, group, params)
+
+
+def test_learn_many_maps_every_training_at_once_and_keeps_each_jobs_trials(tmp_path):
+    from csdw_core.pipeline.config import PipelineConfig
+
+    config = PipelineConfig(
+        profile="tiny",
+        source={"tasks": ["cable_insertion"], "episodes": 2},
+        train={"settings": ["state", "command"], "seeds": [0, 1], "steps": 4, "batch_size": 8},
+        evaluation={"trials": 2, "videos": 0, "chunk": 1},
+        work_dir=str(tmp_path / "work"),
+    )
+    ex = _Recording()
+    data = ablations.prepare(config, "cable_insertion", ex)
+    jobs = [ablations.LearnJob(config, "cable_insertion", s, data) for s in ("state", "command")]
+    ex.maps.clear()
+    batched = ablations.learn_many(jobs, ex)
+
+    (train_stage, trains), (eval_stage, evals) = ex.maps
+    assert (train_stage, eval_stage) == ("train", "evaluate")
+    assert [(p.setting, p.config.seed) for p in trains] == [
+        ("state", 0),
+        ("state", 1),
+        ("command", 0),
+        ("command", 1),
+    ]
+    assert len(evals) == 4 * 2  # four policies x two trials in chunks of one
+    run_dirs = {p.run_dir for p in evals}
+    assert len(run_dirs) == 4
+
+    for k, (job, frame) in enumerate(zip(jobs, batched, strict=True)):
+        assert sorted(frame.train_seed.unique()) == [0, 1] and len(frame) == 4
+        ex.maps.clear()
+        alone = ablations.learn_many([job], ex)[0]  # the cache: the same stage directories
+        pd.testing.assert_frame_equal(frame, alone)
+        # and this job's trials came from its own policies, not a neighbour's
+        assert {p.run_dir for p in ex.maps[1][1]} == {p.run_dir for p in evals[4 * k : 4 * k + 4]}
