@@ -339,11 +339,20 @@ def _learned_mechanism_lines(res: Results) -> list[str]:
         )
     closed = mech[(mech.gap_low <= 0)]
     open_ = mech[(mech.gap_low > 0)]
+    below = mech.margin < 1
+    agree = (below & (mech.gap_low > 0)) | (~below & (mech.gap_low <= 0) & (mech.gap_high >= 0))
     lines += [
         "",
         f"- The paired gap's interval excludes 0 at stiffness scale(s) "
         f"{', '.join(f'{s:g}' for s in open_.stiffness_scale) or 'none'} and includes 0 at "
         f"{', '.join(f'{s:g}' for s in closed.stiffness_scale) or 'none'}.",
+        f"- Against the quasi-static prediction (a gap above 0 below margin 1, none above): "
+        f"{int(agree.sum())} of {len(mech)} points agree"
+        + (
+            f"; disagreeing: {', '.join(f'x{s:g} (margin {m:.2f})' for s, m in zip(mech.stiffness_scale[~agree], mech.margin[~agree], strict=True))}."
+            if (~agree).any()
+            else "."
+        ),
         "",
     ]
     return lines

@@ -238,3 +238,34 @@ def test_learn_many_maps_every_training_at_once_and_keeps_each_jobs_trials(tmp_p
         pd.testing.assert_frame_equal(frame, alone)
         # and this job's trials came from its own policies, not a neighbour's
         assert {p.run_dir for p in ex.maps[1][1]} == {p.run_dir for p in evals[4 * k : 4 * k + 4]}
+
+
+def test_learned_mechanism_report_checks_the_quasi_static_prediction():
+    from csdw_core import ablations_report
+
+    def lines(gap_low, gap_high):
+        res = ablations_stats.Results()
+        res.mechanism = pd.DataFrame(
+            {
+                "task": ["cable_insertion"] * 3,
+                "stiffness_scale": [1.0, 4.0, 8.0],
+                "margin": [0.22, 0.88, 1.75],
+                "state_rate": [0.0, 0.2, 0.9],
+                "command_rate": [0.6, 0.6, 0.9],
+                "gap": [0.6, 0.4, 0.0],
+                "gap_low": gap_low,
+                "gap_high": gap_high,
+                "p": [0.001, 0.01, 1.0],
+                "trials": [50] * 3,
+                "episodes": [80] * 3,
+                "steps": [32000] * 3,
+                "train_seeds": [1] * 3,
+            }
+        )
+        return "\n".join(ablations_report._learned_mechanism_lines(res))
+
+    agree = lines([0.4, 0.2, -0.1], [0.8, 0.6, 0.1])
+    assert "3 of 3 points agree." in agree and "| 32000 | 1 |" in agree
+    # a gap that stays open above margin 1 and one that closes below it both disagree
+    disagree = lines([0.4, -0.1, 0.1], [0.8, 0.5, 0.3])
+    assert "1 of 3 points agree; disagreeing: x4 (margin 0.88), x8 (margin 1.75)." in disagree
