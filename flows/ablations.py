@@ -28,7 +28,7 @@ from prefect.cache_policies import NO_CACHE
 
 from csdw_core import ablations
 from csdw_core.pipeline.stages.base import StageParams, StageResult
-from flows.pipeline import TASKS, make_task_runner
+from flows.pipeline import TASKS, make_task_runner, stage_processes
 from flows.tracking import Tracker, git_commit, run_name
 
 EXPERIMENT = "csdw-ablations"
@@ -140,12 +140,15 @@ def ablation_body(plan: ablations.AblationPlan, tags: dict) -> dict:
     """The sweeps of ``plan`` on the flow's task runner, tracked in MLflow."""
     tracker = Tracker(tags=tags)
     hooks = MlflowSweepHooks(plan, tracker)
-    try:
-        _, files = ablations.drive(plan, PrefectExecutor(), hooks)
-    except BaseException:
-        hooks.finish("FAILED")
-        raise
-    hooks.finish("FINISHED")
+    # trainings and trials in the flow's process pool, as in the pipeline (in the task
+    # runner's threads they took turns on one GIL: 170-340 s per quick training instead of ~120)
+    with stage_processes(plan.base):
+        try:
+            _, files = ablations.drive(plan, PrefectExecutor(), hooks)
+        except BaseException:
+            hooks.finish("FAILED")
+            raise
+        hooks.finish("FINISHED")
     return {
         "files": [str(f) for f in files],
         "parent_run_id": hooks.parent,

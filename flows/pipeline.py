@@ -14,6 +14,7 @@ the two things that make it a Prefect flow with MLflow tracking:
 - :class:`MlflowHooks`: the run layout of :mod:`flows.tracking`.
 """
 
+import contextlib
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -118,6 +119,21 @@ def stage_pool(config: PipelineConfig):
     for _ in range(config.max_workers):  # start (and import in) the workers now, in parallel
         pool.submit(stage_worker.warm)
     return pool
+
+
+@contextlib.contextmanager
+def stage_processes(config: PipelineConfig):
+    """While inside: :data:`HEAVY_STAGES` of this flow run go to :func:`stage_pool`'s
+    processes (a flow body that maps trainings or trials enters it once)."""
+    pool = stage_pool(config)
+    if pool is not None:
+        _STAGE_POOL.append(pool)
+    try:
+        yield pool
+    finally:
+        if pool is not None:
+            _STAGE_POOL.remove(pool)
+            pool.shutdown(cancel_futures=True)
 
 
 def _stage_task(stage: str, work: str, group: str, params: StageParams, label: str) -> StageResult:
@@ -492,10 +508,7 @@ def pipeline_body(config: PipelineConfig, tags: dict[str, str] | None = None) ->
     """Every stage for every task of ``config``, tracked in MLflow (``tags`` on every run)."""
     from prefect import get_run_logger
 
-    pool = stage_pool(config)
-    if pool is not None:
-        _STAGE_POOL.append(pool)
-    try:
+    with stage_processes(config):
         tracker = Tracker(tags=tags)
         hooks = BackgroundHooks(
             MlflowHooks(config, tracker, RunProgress(config, get_run_logger().info))
@@ -506,10 +519,6 @@ def pipeline_body(config: PipelineConfig, tags: dict[str, str] | None = None) ->
             hooks.finish("FAILED")
             raise
         hooks.finish("FINISHED")
-    finally:
-        if pool is not None:
-            _STAGE_POOL.remove(pool)
-            pool.shutdown(cancel_futures=True)
     return report.model_dump(mode="json") | {
         "pipeline_run_id": hooks.hooks.pipeline_run,
         "pipeline_run_url": tracker.run_url(hooks.hooks.pipeline_run),
