@@ -440,77 +440,69 @@ def learn_many(jobs: Sequence[LearnJob], ex: driver.Executor) -> list[pd.DataFra
 
     All trainings of all jobs go to the executor as one map, then all evaluations as
     one map, so a sweep keeps every worker busy (one job's three seeds would leave one
-    of two workers idle half the time). Returns, per job, its trials (``train_seed``,
-    ``seed`` = trial seed, one bool column per stage) on the trial seeds every setting
-    and variant shares.
+    of two workers idle half the time). The jobs share one work directory and task.
+    Returns, per job, its trials (``train_seed``, ``seed`` = trial seed, one bool column
+    per stage) on the trial seeds every setting and variant shares.
     """
     from csdw_core.pipeline.stages import evaluate, summary, train
 
+    if not jobs:
+        return []
+    groups = {(str(Path(j.config.work_dir).resolve()), j.task) for j in jobs}
+    if len(groups) != 1:
+        raise ValueError(
+            f"learn_many: the jobs must share one work directory and task, got {groups}"
+        )
+    ((work, task),) = groups
     runs = [(j, seed) for j in jobs for seed in j.config.train.seeds]
-    trained = _map_by_group(
-        ex,
+    trained = ex.map(
         "train",
+        work,
+        task,
         [
-            (
-                j,
-                train.Params(
-                    dataset=j.data.dataset,
-                    labels=j.data.labels,
-                    weights=j.data.weights,
-                    setting=j.setting,
-                    config=j.config.train.run_config(seed),
-                ),
+            train.Params(
+                dataset=j.data.dataset,
+                labels=j.data.labels,
+                weights=j.data.weights,
+                setting=j.setting,
+                config=j.config.train.run_config(seed),
             )
             for j, seed in runs
         ],
     )
-    evals_in = []
-    for (j, _), tr in zip(runs, trained, strict=True):
-        groups = store.chunks(j.config.evaluation.seeds_for(j.task), j.config.evaluation.chunk)
-        for g in groups:
-            evals_in.append(
-                (
-                    j,
-                    evaluate.Params(
-                        run_dir=tr.run_dir,
-                        task=j.task,
-                        seeds=tuple(g),
-                        sim=j.config.sim,
-                        temporal_ensemble=j.config.evaluation.temporal_ensemble,
-                    ),
+    chunked = [
+        store.chunks(j.config.evaluation.seeds_for(task), j.config.evaluation.chunk)
+        for j, _ in runs
+    ]
+    evals = iter(
+        ex.map(
+            "evaluate",
+            work,
+            task,
+            [
+                evaluate.Params(
+                    run_dir=tr.run_dir,
+                    task=task,
+                    seeds=tuple(g),
+                    sim=j.config.sim,
+                    temporal_ensemble=j.config.evaluation.temporal_ensemble,
                 )
-            )
-    evals = iter(_map_by_group(ex, "evaluate", evals_in))
-    frames: dict[int, list[pd.DataFrame]] = {i: [] for i in range(len(jobs))}
-    index = {id(j): i for i, j in enumerate(jobs)}
-    for j, seed in runs:
-        n = len(store.chunks(j.config.evaluation.seeds_for(j.task), j.config.evaluation.chunk))
-        parts = tuple(next(evals).trials for _ in range(n))
-        work = str(Path(j.config.work_dir).resolve())
-        summ = ex.run("summary", work, j.task, summary.Params(task=j.task, parts=parts))
-        frames[index[id(j)]].append(pd.read_parquet(summ.trials).assign(train_seed=seed))
-    return [pd.concat(frames[i], ignore_index=True) for i in range(len(jobs))]
-
-
-def _map_by_group(
-    ex: driver.Executor, stage: str, items: Sequence[tuple[LearnJob, StageParams]]
-) -> list[StageResult]:
-    """``ex.map`` over ``items`` (job, params), keeping their order: one map call per
-    (work dir, task) group (the sweeps call it with one group)."""
-    keys = list(dict.fromkeys((str(Path(j.config.work_dir).resolve()), j.task) for j, _ in items))
-    if len(keys) == 1:
-        work, task = keys[0]
-        return list(ex.map(stage, work, task, [p for _, p in items]))
-    out: list[StageResult | None] = [None] * len(items)
-    for work, task in keys:
-        idx = [
-            i
-            for i, (j, _) in enumerate(items)
-            if (str(Path(j.config.work_dir).resolve()), j.task) == (work, task)
-        ]
-        for i, r in zip(idx, ex.map(stage, work, task, [items[i][1] for i in idx]), strict=True):
-            out[i] = r
-    return [r for r in out if r is not None]
+                for (j, _), tr, chunks in zip(runs, trained, chunked, strict=True)
+                for g in chunks
+            ],
+        )
+    )
+    frames = []
+    for (_, seed), chunks in zip(runs, chunked, strict=True):
+        parts = tuple(next(evals).trials for _ in chunks)
+        summ = ex.run("summary", work, task, summary.Params(task=task, parts=parts))
+        frames.append(pd.read_parquet(summ.trials).assign(train_seed=seed))
+    out, k = [], 0
+    for j in jobs:  # each job's runs are consecutive, one per training seed
+        n = len(j.config.train.seeds)
+        out.append(pd.concat(frames[k : k + n], ignore_index=True))
+        k += n
+    return out
 
 
 # --------------------------------------------------------------------------- the sweeps

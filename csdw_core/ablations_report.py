@@ -347,15 +347,17 @@ def _learned_mechanism_lines(res: Results) -> list[str]:
         f"{', '.join(f'{s:g}' for s in open_.stiffness_scale) or 'none'} and includes 0 at "
         f"{', '.join(f'{s:g}' for s in closed.stiffness_scale) or 'none'}.",
         f"- Against the quasi-static prediction (a gap above 0 below margin 1, none above): "
-        f"{int(agree.sum())} of {len(mech)} points agree"
-        + (
-            f"; disagreeing: {', '.join(f'x{s:g} (margin {m:.2f})' for s, m in zip(mech.stiffness_scale[~agree], mech.margin[~agree], strict=True))}."
-            if (~agree).any()
-            else "."
-        ),
+        f"{int(agree.sum())} of {len(mech)} points agree{_disagreeing(mech[~agree])}",
         "",
     ]
     return lines
+
+
+def _disagreeing(rows: pd.DataFrame) -> str:
+    if rows.empty:
+        return "."
+    names = ", ".join(f"x{r.stiffness_scale:g} (margin {r.margin:.2f})" for r in rows.itertuples())
+    return f"; disagreeing: {names}."
 
 
 def _localisation_lines(res: Results) -> list[str]:

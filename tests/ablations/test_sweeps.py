@@ -216,6 +216,9 @@ def test_learn_many_maps_every_training_at_once_and_keeps_each_jobs_trials(tmp_p
     ex = _Recording()
     data = ablations.prepare(config, "cable_insertion", ex)
     jobs = [ablations.LearnJob(config, "cable_insertion", s, data) for s in ("state", "command")]
+    other = ablations.LearnJob(config, "connector_mating", "state", data)
+    with pytest.raises(ValueError, match="share one work directory and task"):
+        ablations.learn_many([jobs[0], other], ex)
     ex.maps.clear()
     batched = ablations.learn_many(jobs, ex)
 
