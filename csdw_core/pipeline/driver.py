@@ -2,7 +2,8 @@
 
 :func:`drive` walks every task of a :class:`~csdw_core.pipeline.config.PipelineConfig`
 through the stages of :data:`STAGES` and writes the report. It runs each stage
-through an :class:`Executor` (inline here; Prefect tasks in ``flows/pipeline.py``)
+through an :class:`Executor` (inline here, training and rollouts in stage worker
+processes in :mod:`csdw_core.pipeline.workers`; Prefect tasks in ``flows/pipeline.py``)
 and tells a :class:`Hooks` object what each stage produced (nothing here; MLflow
 logging in the flow). So the Prefect flow and :func:`run_direct` (the
 orchestration benchmark's baseline) are the same sequence, not two copies.
@@ -467,6 +468,18 @@ def drive(config: PipelineConfig, ex: Executor, hooks: Hooks) -> report.Result:
     return rep
 
 
-def run_direct(config: PipelineConfig) -> report.Result:
-    """The whole pipeline in this process, without Prefect or MLflow."""
-    return drive(config, InlineExecutor(), NoHooks())
+def run_direct(config: PipelineConfig, processes: int = 0) -> report.Result:
+    """The whole pipeline without Prefect or MLflow.
+
+    ``processes`` 0: every stage in this process, one after the other. ``N`` > 0: training
+    and rollouts in ``N`` stage worker processes, as the flow runs them
+    (:class:`csdw_core.pipeline.workers.ProcessExecutor`); the results are the same.
+    """
+    if processes < 0:
+        raise ValueError(f"processes must be >= 0, got {processes}")
+    if processes == 0:
+        return drive(config, InlineExecutor(), NoHooks())
+    from csdw_core.pipeline.workers import ProcessExecutor
+
+    with ProcessExecutor(execute, processes) as ex:
+        return drive(config, ex, NoHooks())

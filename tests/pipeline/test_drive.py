@@ -81,3 +81,47 @@ def test_drive_tiny_without_prefect_or_mlflow(tmp_path):
         "summary",
     }
     assert len(list(work.glob("train-*"))) == 4
+
+
+def test_stage_pool_and_direct_processes_refuse_bad_counts(tmp_path):
+    import pytest
+
+    from csdw_core.pipeline import PipelineConfig, workers
+    from csdw_core.pipeline.driver import run_direct
+
+    with pytest.raises(ValueError, match="at least one worker"):
+        workers.start_pool(0)
+    cfg = PipelineConfig(profile="tiny", work_dir=str(tmp_path / "w"))
+    with pytest.raises(ValueError, match="processes must be >= 0"):
+        run_direct(cfg, processes=-1)
+    assert not (tmp_path / "w").exists()
+
+
+def test_process_executor_sends_only_heavy_stages_to_the_pool():
+    from concurrent.futures import Future
+
+    from csdw_core.pipeline import workers
+
+    class Pool:
+        def __init__(self):
+            self.stages, self.down = [], False
+
+        def submit(self, fn, stage, *args):
+            self.stages.append(stage)
+            f = Future()
+            f.set_result(stage)
+            return f
+
+        def shutdown(self, cancel_futures=False):
+            self.down = True
+
+    pool, calls = Pool(), []
+    inline = lambda stage, *a: calls.append(stage) or stage  # noqa: E731
+    with workers.ProcessExecutor(inline, pool=pool) as ex:
+        assert ex.map("train", "w", "g", [1, 2]) == ["train", "train"]
+        assert ex.run("evaluate", "w", "g", 1) == "evaluate"
+        assert ex.map("score", "w", "g", [1, 2]) == ["score", "score"]
+        assert ex.run("calibrate", "w", "g", 1) == "calibrate"
+    assert pool.stages == ["train", "train", "evaluate"]
+    assert calls == ["score", "score", "calibrate"]
+    assert pool.down

@@ -2,9 +2,10 @@
 
 The runs differ in everything that must not matter: separate processes with
 different ``PYTHONHASHSEED``, separate work directories, and one runs its
-mapped stages inline while the other runs them two at a time in threads (what
-Prefect's thread runner does), so training and evaluation of different
-policies overlap in one process. Training is long enough to write and rotate
+mapped stages inline, another two at a time in threads (what Prefect's thread
+runner does), so training and evaluation of different policies overlap in one
+process, and a third in two spawned stage worker processes (the flow's stage
+pool, and ``run_direct(processes=2)``). Training is long enough to write and rotate
 checkpoints, and the evaluation is cut into chunks as the quick profile does.
 """
 
@@ -37,8 +38,11 @@ class Threaded(driver.InlineExecutor):
         return [f.result() for f in futures]
 
 cfg = PipelineConfig(**json.loads(sys.argv[1]))
-ex = Threaded() if sys.argv[2] == "threads" else driver.InlineExecutor()
-driver.drive(cfg, ex, driver.NoHooks())
+if sys.argv[2] == "processes":  # training and rollouts in two spawned stage workers
+    driver.run_direct(cfg, processes=2)
+else:
+    ex = Threaded() if sys.argv[2] == "threads" else driver.InlineExecutor()
+    driver.drive(cfg, ex, driver.NoHooks())
 """
 
 
@@ -82,18 +86,20 @@ def _digests(root: Path, pattern: str) -> dict[str, str]:
 def test_two_runs_from_nothing_give_byte_identical_trials_and_weights(tmp_path):
     a = _run(tmp_path, "a", "inline", "1")
     b = _run(tmp_path, "b", "threads", "2")
+    c = _run(tmp_path, "c", "processes", "3")
     for pattern in (
         "*/train-*/policy/model.safetensors",
         "*/train-*/checkpoints/step_*/*.safetensors",
         "*/evaluate-*/eval/trials.parquet",
         "*/summary-*/trials.parquet",
     ):
-        da, db = _digests(a, pattern), _digests(b, pattern)
+        da = _digests(a, pattern)
         assert da, f"the run wrote no {pattern}"
         # the same stage keys (content and code), hence the same relative paths, and the same bytes
-        assert da == db, f"{pattern} differs between the runs"
-    ta, tb = (p / "report" / "trials.parquet" for p in (a, b))
-    assert ta.read_bytes() == tb.read_bytes()
+        for other in (b, c):
+            assert _digests(other, pattern) == da, f"{pattern} differs in run {other.name}"
+    ta = (a / "report" / "trials.parquet").read_bytes()
+    assert all((p / "report" / "trials.parquet").read_bytes() == ta for p in (b, c))
     # two settings x 4 trials, both evaluation chunks of each policy
     assert len(_digests(a, "*/evaluate-*/eval/trials.parquet")) == 4
     timings = [

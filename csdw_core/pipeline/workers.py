@@ -1,0 +1,98 @@
+"""Stage worker processes: what the heavy stages run in, with or without Prefect.
+
+:data:`HEAVY_STAGES` (training and rollouts) are compute-bound. In threads of one
+process they take turns on one GIL (issue 15: two trainings in two threads ran at
+3.8-4.9 k samples/s against 9.2-16.4 k alone), so both the Prefect flow
+(``flows.pipeline.stage_pool``) and the direct driver (:class:`ProcessExecutor`)
+send them to a ``spawn`` pool whose workers run :func:`init` once. A worker unpickles
+only this module and :mod:`csdw_core.pipeline.driver`: it is ready after torch, the
+trainer and the simulator are imported, never after Prefect's or MLflow's.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor
+
+HEAVY_STAGES = ("train", "evaluate")
+"""The stages that go to a worker process (every other stage runs in the caller)."""
+
+
+PRELOAD = (
+    "csdw_core.evaluate",
+    "csdw_core.pipeline.driver",
+    "csdw_core.policy.trainer",
+    "csdw_core.sim",
+)
+"""What the heavy stages import lazily: a worker imports it at start (while the caller
+simulates and ingests) rather than inside the first training's or rollout's timed body."""
+
+
+def init() -> None:
+    """Set torch's threads by the one thread policy (csdw_core/threads.py); import :data:`PRELOAD`."""
+    import importlib
+
+    import torch
+
+    from csdw_core.threads import resolve_threads
+
+    torch.set_num_threads(resolve_threads())
+    os.environ.setdefault("MUJOCO_GL", "egl")  # as evaluate sets it
+    for name in PRELOAD:
+        importlib.import_module(name)
+
+
+def warm() -> int:
+    """A no-op task that makes the pool start a worker (and run :func:`init`) now."""
+    return os.getpid()
+
+
+def start_pool(max_workers: int) -> ProcessPoolExecutor:
+    """A ``spawn`` pool of ``max_workers`` stage workers, started (and importing) now."""
+    import multiprocessing
+
+    if max_workers < 1:
+        raise ValueError(f"a stage pool needs at least one worker, got {max_workers}")
+    pool = ProcessPoolExecutor(
+        max_workers=max_workers, mp_context=multiprocessing.get_context("spawn"), initializer=init
+    )
+    for _ in range(max_workers):  # every worker starts and imports in parallel
+        pool.submit(warm)
+    return pool
+
+
+class ProcessExecutor:
+    """The direct driver's executor with the flow's parallelism and without the flow.
+
+    :data:`HEAVY_STAGES` go to a pool of stage workers (a mapped training or evaluation
+    runs ``max_workers`` at a time), every other stage runs in this process, in order.
+    ``execute(stage, work, group, params)`` runs one stage (the driver passes its
+    :func:`~csdw_core.pipeline.driver.execute`, a module-level function the workers
+    unpickle by name), so the results are the inline executor's, keyed and cached the
+    same way. Use it as a context manager (the pool stops on exit); the orchestration
+    benchmark's ``direct-pool`` baseline.
+    """
+
+    def __init__(
+        self, execute: Callable, max_workers: int = 2, pool: Executor | None = None
+    ) -> None:
+        self.execute = execute
+        self.pool = pool if pool is not None else start_pool(max_workers)
+
+    def __enter__(self) -> ProcessExecutor:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.pool.shutdown(cancel_futures=True)
+
+    def run(self, stage: str, work: str, group: str, params):
+        if stage in HEAVY_STAGES:
+            return self.pool.submit(self.execute, stage, work, group, params).result()
+        return self.execute(stage, work, group, params)
+
+    def map(self, stage: str, work: str, group: str, params: Sequence) -> list:
+        if stage not in HEAVY_STAGES:
+            return [self.execute(stage, work, group, p) for p in params]
+        futures = [self.pool.submit(self.execute, stage, work, group, p) for p in params]
+        return [f.result() for f in futures]
