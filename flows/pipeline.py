@@ -16,7 +16,7 @@ the two things that make it a Prefect flow with MLflow tracking:
 
 import contextlib
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,12 +26,10 @@ from prefect.artifacts import create_markdown_artifact
 from prefect.cache_policies import NO_CACHE
 from prefect.task_runners import ProcessPoolTaskRunner, ThreadPoolTaskRunner
 
-from csdw_core.pipeline import driver
+from csdw_core.pipeline import driver, workers
 from csdw_core.pipeline.config import PipelineConfig
 from csdw_core.pipeline.stages.base import StageParams, StageResult
 from csdw_core.pipeline.store import flatten
-from flows import stage_worker
-from flows.models import log_policy_model, register_best
 from flows.progress import RunProgress
 from flows.tracking import PIPELINE_EXPERIMENT, Tracker, git_commit, run_name, short_task
 
@@ -83,15 +81,6 @@ def stage_gate(stage: str, label: str) -> None:
         time.sleep(0.1)
 
 
-HEAVY_STAGES = ("train", "evaluate")
-"""Compute-bound stages that run in a worker process of the flow's own pool (thread runner).
-
-With the thread runner every task run is a thread of the flow process, next to
-Prefect's engine, its API client and event threads and MLflow's logging: two
-trainings in two threads of one process took turns on one GIL (issue 15: 3.8-4.9 k
-samples/s against 9.2-16.4 k in the direct run). In a pool of ``max_workers``
-processes (started once per flow run, warmed while the first stages run) each runs
-on a core of its own; the Prefect task run, its states and retries stay in the flow."""
 STAGE_PROCESSES_ENV = "CSDW_STAGE_PROCESSES"
 """``0``: run the heavy stages in the task runner's threads too (default ``1``: in processes)."""
 
@@ -100,30 +89,26 @@ _STAGE_POOL: list = []
 
 
 def stage_pool(config: PipelineConfig):
-    """The process pool for :data:`HEAVY_STAGES` of one flow run, or None.
+    """The process pool for the heavy stages of one flow run (``workers.HEAVY_STAGES``), or None.
 
-    None unless the runner is ``thread`` (process and Dask runners already run each
-    task in a worker process) and :data:`STAGE_PROCESSES_ENV` is not ``0``.
+    With the thread runner every task run is a thread of the flow process, next to
+    Prefect's engine, its API client and event threads and MLflow's logging; the heavy
+    stages run in ``max_workers`` stage worker processes instead (started once per flow
+    run, warmed while the first stages run), each on a core of its own, while the Prefect
+    task run, its states and retries stay in the flow. None unless the runner is
+    ``thread`` (process and Dask runners already run each task in a worker process) and
+    :data:`STAGE_PROCESSES_ENV` is not ``0``.
     """
-    import multiprocessing
     import os
-    from concurrent.futures import ProcessPoolExecutor
 
     if config.runner != "thread" or os.environ.get(STAGE_PROCESSES_ENV, "1") == "0":
         return None
-    pool = ProcessPoolExecutor(
-        max_workers=config.max_workers,
-        mp_context=multiprocessing.get_context("spawn"),
-        initializer=stage_worker.init,
-    )
-    for _ in range(config.max_workers):  # start (and import in) the workers now, in parallel
-        pool.submit(stage_worker.warm)
-    return pool
+    return workers.start_pool(config.max_workers)
 
 
 @contextlib.contextmanager
 def stage_processes(config: PipelineConfig):
-    """While inside: :data:`HEAVY_STAGES` of this flow run go to :func:`stage_pool`'s
+    """While inside: the heavy stages of this flow run go to :func:`stage_pool`'s
     processes (a flow body that maps trainings or trials enters it once)."""
     pool = stage_pool(config)
     if pool is not None:
@@ -139,7 +124,7 @@ def stage_processes(config: PipelineConfig):
 def _stage_task(stage: str, work: str, group: str, params: StageParams, label: str) -> StageResult:
     """One stage run (``label`` names the task run, e.g. ``train cable_insertion csdw seed 0``)."""
     stage_gate(stage, label)
-    if stage in HEAVY_STAGES and _STAGE_POOL:
+    if stage in workers.HEAVY_STAGES and _STAGE_POOL:
         return _STAGE_POOL[-1].submit(driver.execute, stage, work, group, params).result()
     return driver.execute(stage, work, group, params)
 
@@ -342,6 +327,8 @@ class MlflowHooks:
         )
         dataset, digest = self.datasets.get(task_name, (None, "unknown"))
         # the policy as an MLflow model (pyfunc: observation -> action chunk), with its dataset
+        from flows.models import log_policy_model  # imports mlflow: on the logging thread
+
         log_policy_model(
             t,
             run,
@@ -386,6 +373,8 @@ class MlflowHooks:
     def task_done(self, task_name: str) -> None:
         rates = self.rates.pop(task_name, [])
         if rates:  # the best setting's policy becomes version N of model csdw-<task>, alias best
+            from flows.models import register_best
+
             register_best(self.tracker, task_name, rates)
         self.tracker.end_run(self.task_runs.pop(task_name))
 
@@ -427,14 +416,24 @@ class BackgroundHooks:
     model): the logging overlaps the stages, which run in task-runner threads or worker
     processes. ``run_links``, ``report_done`` and ``finish`` wait for everything before
     them; an exception of a logging call is raised by the next call.
+
+    ``make`` builds the hooks, on that thread too: creating the MLflow store (a fresh
+    sqlite store is created and migrated, about 3 s) and the pipeline run overlap the
+    first stages instead of delaying them; a store that cannot be reached fails the
+    run at the next hook call, as a failed logging call does.
     """
 
-    def __init__(self, hooks: MlflowHooks) -> None:
+    def __init__(self, make: Callable[[], MlflowHooks]) -> None:
         from concurrent.futures import ThreadPoolExecutor
 
-        self.hooks = hooks
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="csdw-mlflow")
-        self._pending: list = []
+        self._made = self._pool.submit(make)
+        self._pending: list = [self._made]
+
+    @property
+    def hooks(self) -> MlflowHooks:
+        """The hooks ``make`` built (waits for it; raises its exception if it failed)."""
+        return self._made.result()
 
     def _raise_failed(self) -> None:
         done = [f for f in self._pending if f.done()]
@@ -442,9 +441,12 @@ class BackgroundHooks:
         for f in done:
             f.result()
 
+    def _call(self, name: str, *args) -> None:
+        getattr(self.hooks, name)(*args)
+
     def _submit(self, name: str, *args) -> None:
         self._raise_failed()
-        self._pending.append(self._pool.submit(getattr(self.hooks, name), *args))
+        self._pending.append(self._pool.submit(self._call, name, *args))
 
     def drain(self) -> None:
         """Wait for every submitted call; raise the first one's exception."""
@@ -480,6 +482,11 @@ class BackgroundHooks:
         try:
             self.drain()
         except Exception:
+            if self._made.exception() is not None:  # no MLflow run was started: none to end
+                self._pool.shutdown()
+                if status == "FINISHED":
+                    raise
+                return
             if status == "FINISHED":
                 self.hooks.finish("FAILED")
                 self._pool.shutdown()
@@ -509,9 +516,10 @@ def pipeline_body(config: PipelineConfig, tags: dict[str, str] | None = None) ->
     from prefect import get_run_logger
 
     with stage_processes(config):
-        tracker = Tracker(tags=tags)
+        log = get_run_logger().info
+        # the tracker too (importing mlflow, opening the store) on the logging thread
         hooks = BackgroundHooks(
-            MlflowHooks(config, tracker, RunProgress(config, get_run_logger().info))
+            lambda: MlflowHooks(config, Tracker(tags=tags), RunProgress(config, log))
         )
         try:
             report = driver.drive(config, PrefectExecutor(), hooks)
@@ -519,10 +527,11 @@ def pipeline_body(config: PipelineConfig, tags: dict[str, str] | None = None) ->
             hooks.finish("FAILED")
             raise
         hooks.finish("FINISHED")
+    made = hooks.hooks
     return report.model_dump(mode="json") | {
-        "pipeline_run_id": hooks.hooks.pipeline_run,
-        "pipeline_run_url": tracker.run_url(hooks.hooks.pipeline_run),
-        "tracking_uri": tracker.tracking_uri,
+        "pipeline_run_id": made.pipeline_run,
+        "pipeline_run_url": made.tracker.run_url(made.pipeline_run),
+        "tracking_uri": made.tracker.tracking_uri,
     }
 
 

@@ -19,11 +19,14 @@ import os
 import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import mlflow
-from mlflow.entities import Metric, Param
-from mlflow.tracking import MlflowClient
+if TYPE_CHECKING:
+    from mlflow.tracking import MlflowClient
+
+# mlflow is imported where it is used, not here: importing it takes about 3 s (most of
+# it mlflow.genai), and the flow builds its tracker on the MLflow logging thread
+# (flows.pipeline.BackgroundHooks), so the import overlaps the first stages.
 
 DEFAULT_ROOT = Path("mlruns")
 PIPELINE_EXPERIMENT = "csdw"
@@ -101,12 +104,16 @@ class Tracker:
         self.artifact_root = (
             artifact_root if artifact_root is not None else default_artifact_root(self.tracking_uri)
         )
+        from mlflow.tracking import MlflowClient
+
         self.client = MlflowClient(tracking_uri=self.tracking_uri)
         self.tags: dict[str, str] = dict(tags or {})
         """Tags put on every run this tracker starts (git commit, Prefect flow run)."""
 
     # ----------------------------------------------------------- experiments
     def experiment(self, name: str) -> str:
+        from mlflow.exceptions import MlflowException
+
         exp = self.client.get_experiment_by_name(name)
         if exp is not None:
             return exp.experiment_id
@@ -115,7 +122,7 @@ class Tracker:
             location = f"{self.artifact_root}/{name.replace('/', '_')}"
         try:
             return self.client.create_experiment(name, artifact_location=location)
-        except mlflow.exceptions.MlflowException:  # created concurrently
+        except MlflowException:  # created concurrently
             return self.client.get_experiment_by_name(name).experiment_id
 
     # ------------------------------------------------------------------ runs
@@ -143,11 +150,15 @@ class Tracker:
         self.client.set_terminated(run_id, status=status)
 
     def log_params(self, run_id: str, params: Mapping[str, Any]) -> None:
+        from mlflow.entities import Param
+
         items = [Param(k, _param_value(v)) for k, v in sorted(params.items())]
         for i in range(0, len(items), 100):
             self.client.log_batch(run_id, params=items[i : i + 100])
 
     def log_metrics(self, run_id: str, metrics: Mapping[str, float], step: int = 0) -> None:
+        from mlflow.entities import Metric
+
         ts = int(time.time() * 1000)
         items = [
             Metric(k, float(v), ts, step)
@@ -159,6 +170,8 @@ class Tracker:
 
     def log_metric_history(self, run_id: str, rows: list[tuple[int, Mapping[str, float]]]) -> None:
         """Log many steps at once (loss curves): one batch call per 1000 points."""
+        from mlflow.entities import Metric
+
         ts = int(time.time() * 1000)
         items = [
             Metric(k, float(v), ts, int(step))

@@ -53,7 +53,7 @@ def test_calls_run_in_order_on_one_background_thread_and_drain_before_links():
     from flows.pipeline import BackgroundHooks
 
     rec = _Recorder()
-    hooks = BackgroundHooks(rec)
+    hooks = BackgroundHooks(lambda: rec)
     hooks.task_started("t")
     for stage in ("ingest", "calibrate", "score"):
         hooks.stage_done("t", stage, None, None)
@@ -80,7 +80,7 @@ def test_a_failed_logging_call_fails_the_run():
     from flows.pipeline import BackgroundHooks
 
     rec = _Recorder(fail_on="stage_done")
-    hooks = BackgroundHooks(rec)
+    hooks = BackgroundHooks(lambda: rec)
     hooks.stage_done("t", "ingest", None, None)
     with pytest.raises(RuntimeError, match="stage_done failed"):
         hooks.finish("FINISHED")
@@ -91,7 +91,42 @@ def test_a_failed_run_ends_failed_even_when_logging_failed_too():
     from flows.pipeline import BackgroundHooks
 
     rec = _Recorder(fail_on="task_started")
-    hooks = BackgroundHooks(rec)
+    hooks = BackgroundHooks(lambda: rec)
     hooks.task_started("t")
     hooks.finish("FAILED")  # the driver's own exception is the one that propagates
     assert rec.finished == ["FAILED"]
+
+
+def test_the_hooks_are_built_on_the_background_thread_and_a_failed_build_fails_the_run():
+    from flows.pipeline import BackgroundHooks
+
+    built: list[str] = []
+    release = threading.Event()
+
+    def make():
+        release.wait(5)  # a slow store: the driver must not wait for it
+        built.append(threading.current_thread().name)
+        return _Recorder()
+
+    hooks = BackgroundHooks(make)
+    hooks.task_started("t")  # returns at once, before the hooks exist
+    assert built == []
+    release.set()
+    assert hooks.run_links() == {"n": "1"}
+    assert built[0].startswith("csdw-mlflow")
+    hooks.finish("FINISHED")
+
+    def broken():
+        raise ConnectionError("no MLflow store at http://127.0.0.1:1")
+
+    failed = BackgroundHooks(broken)
+    for _ in range(100):  # the build has failed once its future is done
+        if failed._made.done():
+            break
+        time.sleep(0.01)
+    with pytest.raises(ConnectionError, match="no MLflow store"):
+        failed.stage_done("t", "ingest", None, None)
+    failed = BackgroundHooks(broken)
+    with pytest.raises(ConnectionError, match="no MLflow store"):
+        failed.finish("FINISHED")
+    BackgroundHooks(broken).finish("FAILED")  # the driver's own error is the one raised
