@@ -8,9 +8,13 @@ Prefect, no MLflow); ``flow`` calls flow ``csdw`` against a local Prefect server
 in its own process, started once before the runs and reused
 (:func:`flows.services.local_api`), with a fresh sqlite MLflow store;
 ``flow-before`` runs the flow code of another checkout (``--before-code DIR``,
-e.g. ``git archive main``) the way it ran there (ephemeral Prefect API). All
-execute the same stage sequence (:func:`csdw_core.pipeline.driver.drive`); the
-flow runs must produce the direct run's trial outcomes.
+e.g. ``git archive main``) the way it ran there (ephemeral Prefect API);
+``direct-pool`` is ``run_direct(processes=max_workers)``: the flow's parallelism
+(training and rollouts in the same spawn pool of stage workers) without Prefect or
+MLflow, so ``flow / direct-pool`` is what the orchestration itself costs, and
+``flow / direct`` mixes that with the pool's gain. All execute the same stage
+sequence (:func:`csdw_core.pipeline.driver.drive`); every run must produce the direct
+run's trial outcomes.
 
 Every run is instrumented from inside (the child process wraps the executor, the
 MLflow hooks and tracker methods, and Prefect's ephemeral server start), so the
@@ -20,10 +24,12 @@ overhead (executor wall minus stage bodies; negative when parallel maps win),
 MLflow by kind (store creation + pipeline run, runs, params, metrics, artifact
 copies, model logging, registry) and the rest.
 
-    .venv/bin/python -m benchmarks orchestration            # profile small: direct, flow
+    .venv/bin/python -m benchmarks orchestration            # profile small: direct, direct-pool, flow
     .venv/bin/python -m benchmarks orchestration --quick    # profile tiny
     .venv/bin/python -m benchmarks.bench_orchestration --profile small \\
         --variants direct,flow,flow-before --before-code /tmp/csdw-main
+    .venv/bin/python -m benchmarks.bench_orchestration --profile tiny \\
+        --variants direct,direct-pool,flow
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -147,6 +154,12 @@ def child(mode: str, cfg_json: str, out: Path) -> None:
         _wrap_executor(driver.InlineExecutor, timings, bodies, tasks)
         marks["call"] = time.perf_counter()
         driver.run_direct(cfg)
+    elif mode == "direct-pool":
+        from csdw_core.pipeline import workers
+
+        _wrap_executor(workers.ProcessExecutor, timings, bodies, tasks)
+        marks["call"] = time.perf_counter()
+        driver.run_direct(cfg, processes=cfg.max_workers)
     else:
         t0 = time.perf_counter()
         import prefect.server.api.server as server
@@ -160,6 +173,14 @@ def child(mode: str, cfg_json: str, out: Path) -> None:
             server.SubprocessASGIServer, "start", "prefect: ephemeral API start", timings, counts
         )
         _timed(fp.MlflowHooks, "__init__", "mlflow: store + pipeline run", timings, counts)
+        init = fp.MlflowHooks.__init__
+
+        def init_w(self, *args, **kwargs):  # built on the hooks' thread: off the critical path
+            if threading.current_thread() is not threading.main_thread():
+                counts["mlflow: hooks built off the main thread"] += 1
+            return init(self, *args, **kwargs)
+
+        fp.MlflowHooks.__init__ = init_w
         background = getattr(fp, "BackgroundHooks", None)
         inner = "mlflow hooks, background thread" if background else "mlflow hooks in drive"
         for name in HOOKS:
@@ -192,7 +213,7 @@ def child(mode: str, cfg_json: str, out: Path) -> None:
 
 # --------------------------------------------------------------- parent side
 def _run(variant: str, profile: str, root: Path, api_env: dict, before_code: Path | None) -> dict:
-    mode = "direct" if variant == "direct" else "flow"
+    mode = variant if variant in ("direct", "direct-pool") else "flow"
     d = root / variant
     (d / "mlruns").mkdir(parents=True, exist_ok=True)
     cfg = {
@@ -249,6 +270,8 @@ def breakdown(rec: dict) -> dict[str, float]:
     bodies = sum(rec["stage_bodies_s"].values())
     imports = sum(v for k, v in t.items() if k.startswith("imports"))
     hooks_init = t.get("mlflow: store + pipeline run", 0.0)
+    background_init = rec["counts"].get("mlflow: hooks built off the main thread", 0) > 0
+    critical_init = 0.0 if background_init else hooks_init
     api = t.get("prefect: ephemeral API start", 0.0)
     hooks = t.get("mlflow hooks in drive", 0.0)
     execw = t.get("executor calls (wall)", 0.0)
@@ -263,8 +286,8 @@ def breakdown(rec: dict) -> dict[str, float]:
         "prefect: ephemeral API start": api,
         "flow start-up (flow runs, task runner, stage pool)": rec["call_to_drive_s"]
         - api
-        - hooks_init,
-        "mlflow: store + pipeline run": hooks_init,
+        - critical_init,
+        "mlflow: store + pipeline run": critical_init,
         "stage bodies": bodies,
         "task runs: executor wall minus stage bodies": execw - bodies,
         "mlflow hooks in drive (blocking the driver)": hooks,
@@ -277,6 +300,10 @@ def breakdown(rec: dict) -> dict[str, float]:
         - rec["after_drive_s"],
     }
     out = {k: round(v, 2) for k, v in out.items()}
+    if background_init:
+        out["not in the sum: mlflow store + pipeline run, built on the background thread"] = round(
+            hooks_init, 2
+        )
     if "mlflow hooks, background thread" in t:
         out["not in the sum: mlflow hooks on the background thread (overlap the stages)"] = round(
             t["mlflow hooks, background thread"], 2
@@ -339,6 +366,10 @@ def measure(
                 result["ratio flow / direct, server start included"] = round(
                     (runs["flow"]["wall_s"] + server_s) / base, 3
                 )
+        if "direct-pool" in runs and "flow" in runs:
+            result["ratio flow / direct-pool (the orchestration alone)"] = round(
+                runs["flow"]["wall_s"] / runs["direct-pool"]["wall_s"], 3
+            )
         result["breakdown_s"] = {v: breakdown(r) for v, r in runs.items()}
         result["stage_bodies_s"] = {
             v: {k: round(x, 1) for k, x in sorted(r["stage_bodies_s"].items())}
@@ -349,7 +380,7 @@ def measure(
 
 
 def main(quick: bool = False) -> dict:
-    return measure("tiny" if quick else "small", ["direct", "flow"])
+    return measure("tiny" if quick else "small", ["direct", "direct-pool", "flow"])
 
 
 if __name__ == "__main__":
