@@ -181,7 +181,7 @@ _QUICK_ARMS = (
     *(a for a in _LOCALISED_ARMS if a == "gamma=2" or ARMS[a].group in ("terms", "channels")),
     "literal",
 )
-_QUICK_LEARNED = ("gamma=0", "gamma=2", "gamma=4", "hybrid p40", "hybrid p60", "hybrid p90")
+_QUICK_LEARNED = ("gamma=0", "gamma=4", "hybrid p60", "hybrid p90")
 ABLATION_PROFILES: dict[str, dict[str, Any]] = {
     # Tests and a first look: a minute or two.
     "tiny": {
@@ -222,9 +222,10 @@ ABLATION_PROFILES: dict[str, dict[str, Any]] = {
         },
         "weighting": {
             "arms": list(_QUICK_ARMS),
-            # gamma 0 (= Command), 1 (default), 2, 4 and the Hybrid percentile 40, 60 (= Table
-            # 1's Hybrid), 90: 21 policies and 1,050 trials, about 32 of the 60 minutes (about
-            # 4.5 min per variant; gamma 0.5 and percentile 80 run in `full`).
+            # gamma 0 (= Command), 1 (default), 4 and the Hybrid percentile 60 (= Table 1's
+            # Hybrid), 90: 15 policies and 750 trials. With gamma 2 and percentile 40 too (21
+            # policies) one run from nothing took 70.1 min on two cores (2026-12-22), over the
+            # hour; those two, gamma 0.5 and percentile 80 run in `full`.
             "learned_arms": list(_QUICK_LEARNED),
             "learned_tasks": ["cable_insertion"],
         },
