@@ -204,9 +204,10 @@ ABLATION_PROFILES: dict[str, dict[str, Any]] = {
         },
         "report_dir": "reports/ablations-tiny",
     },
-    # `make ablations` (default): sized to finish within an hour on two cores. Table 1's
-    # quick data, policy, training, trial seeds and execution throughout (its stages are
-    # reused when they exist); the learned mechanism points train training seed 0 only.
+    # `make ablations` (default): aimed at an hour on two cores (measured: 65.3 min at f07694b,
+    # BENCHMARKS.md "Ablations"). Table 1's quick data, policy, training, trial seeds and
+    # execution throughout (its stages are reused when they exist); the learned mechanism
+    # points train training seed 0 only.
     "quick": {
         "profile": "quick",
         "base": {"profile": "quick"},
