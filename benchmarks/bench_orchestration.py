@@ -191,7 +191,13 @@ def child(mode: str, cfg_json: str, out: Path) -> None:
             _timed(ft.Tracker, name, kind, timings, counts)
         for name in ("log_policy_model", "register_best"):
             key = "mlflow: model logging" if name == "log_policy_model" else "mlflow: registry"
-            _timed(fp, name, key, timings, counts)
+            # imported by flows.pipeline (before) or, lazily, from flows.models (now)
+            if hasattr(fp, name):
+                _timed(fp, name, key, timings, counts)
+            else:
+                import flows.models as fm
+
+                _timed(fm, name, key, timings, counts)
         marks["call"] = time.perf_counter()
         fp.full_pipeline(cfg)
     marks["end"] = time.perf_counter()
