@@ -24,9 +24,10 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from mlflow.tracking import MlflowClient
 
-# mlflow is imported where it is used, not here: importing it takes about 3 s (most of
-# it mlflow.genai), and the flow builds its tracker on the MLflow logging thread
-# (flows.pipeline.BackgroundHooks), so the import overlaps the first stages.
+# mlflow is imported where it is used, not here: importing it takes about 3 s alone (most
+# of it mlflow.genai), about 1 s after Prefect's, and the flow builds its tracker on the
+# MLflow logging thread (flows.pipeline.BackgroundHooks), so the import overlaps the first
+# stages (tests/team/test_background_hooks.py checks that importing the flow loads none).
 
 DEFAULT_ROOT = Path("mlruns")
 PIPELINE_EXPERIMENT = "csdw"

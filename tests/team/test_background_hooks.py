@@ -130,3 +130,13 @@ def test_the_hooks_are_built_on_the_background_thread_and_a_failed_build_fails_t
     with pytest.raises(ConnectionError, match="no MLflow store"):
         failed.finish("FINISHED")
     BackgroundHooks(broken).finish("FAILED")  # the driver's own error is the one raised
+
+
+def test_importing_the_flow_does_not_import_mlflow():
+    """mlflow loads on the logging thread (BackgroundHooks), not when the flow module is imported."""
+    import subprocess
+    import sys
+
+    code = "import sys, flows.pipeline, flows.ablations; print('mlflow' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
