@@ -181,7 +181,7 @@ _QUICK_ARMS = (
     *(a for a in _LOCALISED_ARMS if a == "gamma=2" or ARMS[a].group in ("terms", "channels")),
     "literal",
 )
-_QUICK_LEARNED = ("gamma=0", "gamma=4", "hybrid p60", "hybrid p90")
+_QUICK_LEARNED = ("gamma=0", "hybrid p60", "hybrid p90")
 ABLATION_PROFILES: dict[str, dict[str, Any]] = {
     # Tests and a first look: a minute or two.
     "tiny": {
@@ -223,10 +223,11 @@ ABLATION_PROFILES: dict[str, dict[str, Any]] = {
         },
         "weighting": {
             "arms": list(_QUICK_ARMS),
-            # gamma 0 (= Command), 1 (default), 4 and the Hybrid percentile 60 (= Table 1's
-            # Hybrid), 90: 15 policies and 750 trials. With gamma 2 and percentile 40 too (21
-            # policies) one run from nothing took 70.1 min on two cores (2026-12-22), over the
-            # hour; those two, gamma 0.5 and percentile 80 run in `full`.
+            # gamma 0 (= Command), 1 (default) and the Hybrid percentile 60 (= Table 1's
+            # Hybrid), 90: 12 policies and 600 trials, two points on each axis. One run from
+            # nothing took 70.1 min on two cores with 21 policies (gamma 0/1/2/4, percentile
+            # 40/60/90) and 65.3 min with 15 (gamma 0/1/4, 60/90), over the hour; gamma 0.5,
+            # 2, 4 and percentiles 40, 80 run in `full`.
             "learned_arms": list(_QUICK_LEARNED),
             "learned_tasks": ["cable_insertion"],
         },

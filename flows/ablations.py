@@ -28,7 +28,7 @@ from prefect.cache_policies import NO_CACHE
 
 from csdw_core import ablations
 from csdw_core.pipeline.stages.base import StageParams, StageResult
-from flows.pipeline import TASKS, make_task_runner, stage_processes
+from flows.pipeline import TASKS, in_stage_pool, make_task_runner, stage_processes
 from flows.tracking import Tracker, git_commit, run_name
 
 EXPERIMENT = "csdw-ablations"
@@ -38,8 +38,8 @@ EXPERIMENT = "csdw-ablations"
 def _ablation_stage(
     stage: str, work: str, group: str, params: StageParams, label: str
 ) -> StageResult:
-    """One keyed stage of the sweeps' own (``replay``)."""
-    return ablations.execute(stage, work, group, params)
+    """One keyed stage of the sweeps' own (``replay``), in the stage pool like the pipeline's."""
+    return in_stage_pool(ablations.execute, stage, work, group, params)
 
 
 OWN_TASKS = {

@@ -124,9 +124,15 @@ def stage_processes(config: PipelineConfig):
 def _stage_task(stage: str, work: str, group: str, params: StageParams, label: str) -> StageResult:
     """One stage run (``label`` names the task run, e.g. ``train cable_insertion csdw seed 0``)."""
     stage_gate(stage, label)
+    return in_stage_pool(driver.execute, stage, work, group, params)
+
+
+def in_stage_pool(execute, stage: str, work: str, group: str, params: StageParams) -> StageResult:
+    """``execute(stage, ...)`` in this flow run's stage pool when the stage is heavy
+    (``workers.HEAVY_STAGES``) and a pool is open (:func:`stage_processes`), else here."""
     if stage in workers.HEAVY_STAGES and _STAGE_POOL:
-        return _STAGE_POOL[-1].submit(driver.execute, stage, work, group, params).result()
-    return driver.execute(stage, work, group, params)
+        return _STAGE_POOL[-1].submit(execute, stage, work, group, params).result()
+    return execute(stage, work, group, params)
 
 
 TASKS = {

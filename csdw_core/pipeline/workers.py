@@ -1,8 +1,10 @@
 """Stage worker processes: what the heavy stages run in, with or without Prefect.
 
-:data:`HEAVY_STAGES` (training and rollouts) are compute-bound. In threads of one
-process they take turns on one GIL (issue 15: two trainings in two threads ran at
-3.8-4.9 k samples/s against 9.2-16.4 k alone), so both the Prefect flow
+:data:`HEAVY_STAGES` (simulation, training, rollouts, the sweeps' replays) are
+compute-bound. In threads of one process they take turns on one GIL (issue 15: two
+trainings in two threads ran at 3.8-4.9 k samples/s against 9.2-16.4 k alone; two
+threads simulating four cable demonstrations each took 7.4 s against 3.9 s for one,
+two processes 4.1-5.1 s), so both the Prefect flow
 (``flows.pipeline.stage_pool``) and the direct driver (:class:`ProcessExecutor`)
 send them to a ``spawn`` pool whose workers run :func:`init` once. A worker unpickles
 only this module and :mod:`csdw_core.pipeline.driver`: it is ready after torch, the
@@ -15,8 +17,9 @@ import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
 
-HEAVY_STAGES = ("train", "evaluate")
-"""The stages that go to a worker process (every other stage runs in the caller)."""
+HEAVY_STAGES = ("simulate", "train", "evaluate", "replay")
+"""The stages that go to a worker process (every other stage runs in the caller).
+``replay`` is the ablation sweeps' (:mod:`csdw_core.ablations`), run by their ``execute``."""
 
 
 PRELOAD = (

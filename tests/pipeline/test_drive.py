@@ -120,8 +120,9 @@ def test_process_executor_sends_only_heavy_stages_to_the_pool():
     with workers.ProcessExecutor(inline, pool=pool) as ex:
         assert ex.map("train", "w", "g", [1, 2]) == ["train", "train"]
         assert ex.run("evaluate", "w", "g", 1) == "evaluate"
+        assert ex.map("simulate", "w", "g", [1]) == ["simulate"]
         assert ex.map("score", "w", "g", [1, 2]) == ["score", "score"]
         assert ex.run("calibrate", "w", "g", 1) == "calibrate"
-    assert pool.stages == ["train", "train", "evaluate"]
+    assert pool.stages == ["train", "train", "evaluate", "simulate"]
     assert calls == ["score", "score", "calibrate"]
     assert pool.down
