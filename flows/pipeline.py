@@ -128,9 +128,9 @@ def _stage_task(stage: str, work: str, group: str, params: StageParams, label: s
 
 
 def in_stage_pool(execute, stage: str, work: str, group: str, params: StageParams) -> StageResult:
-    """``execute(stage, ...)`` in this flow run's stage pool when the stage is heavy
-    (``workers.HEAVY_STAGES``) and a pool is open (:func:`stage_processes`), else here."""
-    if stage in workers.HEAVY_STAGES and _STAGE_POOL:
+    """``execute(stage, ...)`` in this flow run's stage pool when the run is heavy
+    (``workers.in_pool``) and a pool is open (:func:`stage_processes`), else here."""
+    if _STAGE_POOL and workers.in_pool(stage, params):
         return _STAGE_POOL[-1].submit(execute, stage, work, group, params).result()
     return execute(stage, work, group, params)
 

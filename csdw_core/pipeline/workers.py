@@ -21,6 +21,23 @@ HEAVY_STAGES = ("simulate", "train", "evaluate", "replay")
 """The stages that go to a worker process (every other stage runs in the caller).
 ``replay`` is the ablation sweeps' (:mod:`csdw_core.ablations`), run by their ``execute``."""
 
+SEEDED_STAGES = ("simulate", "replay")
+MIN_POOLED_SEEDS = 5
+"""A run of :data:`SEEDED_STAGES` goes to a worker from this many seeds (demonstrations, or
+replayed demonstrations): about a second of simulation each, against the several seconds a
+first run waits for a worker to start (torch, the trainer, the simulator). The quick and full
+profiles' chunks of 10-50 go; the tiny profile's chunks of two stay in the caller."""
+
+
+def in_pool(stage: str, params) -> bool:
+    """Whether one run of ``stage`` with ``params`` goes to a stage worker (the one rule
+    the flow's tasks and :class:`ProcessExecutor` share)."""
+    if stage not in HEAVY_STAGES:
+        return False
+    if stage in SEEDED_STAGES:
+        return len(getattr(params, "seeds", ())) >= MIN_POOLED_SEEDS
+    return True
+
 
 PRELOAD = (
     "csdw_core.evaluate",
@@ -69,7 +86,8 @@ class ProcessExecutor:
     """The direct driver's executor with the flow's parallelism and without the flow.
 
     :data:`HEAVY_STAGES` go to a pool of stage workers (a mapped training or evaluation
-    runs ``max_workers`` at a time), every other stage runs in this process, in order.
+    runs ``max_workers`` at a time; :func:`in_pool` decides), every other stage runs in
+    this process, in order.
     ``execute(stage, work, group, params)`` runs one stage (the driver passes its
     :func:`~csdw_core.pipeline.driver.execute`, a module-level function the workers
     unpickle by name), so the results are the inline executor's, keyed and cached the
@@ -90,12 +108,14 @@ class ProcessExecutor:
         self.pool.shutdown(cancel_futures=True)
 
     def run(self, stage: str, work: str, group: str, params):
-        if stage in HEAVY_STAGES:
-            return self.pool.submit(self.execute, stage, work, group, params).result()
-        return self.execute(stage, work, group, params)
+        return self.map(stage, work, group, [params])[0]
 
     def map(self, stage: str, work: str, group: str, params: Sequence) -> list:
-        if stage not in HEAVY_STAGES:
-            return [self.execute(stage, work, group, p) for p in params]
-        futures = [self.pool.submit(self.execute, stage, work, group, p) for p in params]
-        return [f.result() for f in futures]
+        futures = [
+            self.pool.submit(self.execute, stage, work, group, p) if in_pool(stage, p) else p
+            for p in params
+        ]  # submitted first, so the workers run while the caller runs the light ones
+        return [
+            f.result() if in_pool(stage, p) else self.execute(stage, work, group, p)
+            for f, p in zip(futures, params, strict=True)
+        ]

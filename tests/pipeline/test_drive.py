@@ -99,6 +99,7 @@ def test_stage_pool_and_direct_processes_refuse_bad_counts(tmp_path):
 
 def test_process_executor_sends_only_heavy_stages_to_the_pool():
     from concurrent.futures import Future
+    from types import SimpleNamespace
 
     from csdw_core.pipeline import workers
 
@@ -120,9 +121,12 @@ def test_process_executor_sends_only_heavy_stages_to_the_pool():
     with workers.ProcessExecutor(inline, pool=pool) as ex:
         assert ex.map("train", "w", "g", [1, 2]) == ["train", "train"]
         assert ex.run("evaluate", "w", "g", 1) == "evaluate"
-        assert ex.map("simulate", "w", "g", [1]) == ["simulate"]
         assert ex.map("score", "w", "g", [1, 2]) == ["score", "score"]
         assert ex.run("calibrate", "w", "g", 1) == "calibrate"
+        # simulation and replays go from MIN_POOLED_SEEDS seeds a run (a tiny chunk stays here)
+        big, small = (SimpleNamespace(seeds=tuple(range(n))) for n in (workers.MIN_POOLED_SEEDS, 2))
+        assert ex.map("simulate", "w", "g", [big, small]) == ["simulate", "simulate"]
+        assert ex.run("replay", "w", "g", small) == "replay"
     assert pool.stages == ["train", "train", "evaluate", "simulate"]
-    assert calls == ["score", "score", "calibrate"]
+    assert calls == ["score", "score", "calibrate", "simulate", "replay"]
     assert pool.down

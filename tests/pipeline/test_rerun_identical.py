@@ -5,7 +5,7 @@ different ``PYTHONHASHSEED``, separate work directories, and one runs its
 mapped stages inline, another two at a time in threads (what Prefect's thread
 runner does), so training and evaluation of different policies overlap in one
 process, and a third in two spawned stage worker processes (the flow's stage
-pool, and ``run_direct(processes=2)``). Training is long enough to write and rotate
+pool, and ``run_direct(processes=2)``), simulation included. Training is long enough to write and rotate
 checkpoints, and the evaluation is cut into chunks as the quick profile does.
 """
 
@@ -49,7 +49,9 @@ else:
 def _run(tmp: Path, name: str, executor: str, hash_seed: str) -> Path:
     config = {
         "profile": "tiny",
-        "source": {"kind": "sim", "tasks": ["cable_insertion"], "episodes": 3},
+        # one chunk of MIN_POOLED_SEEDS demonstrations: the processes run simulates in a worker
+        "source": {"kind": "sim", "tasks": ["cable_insertion"], "episodes": 5},
+        "chunk_episodes": 5,
         "train": {
             "settings": ["command", "csdw"],
             "steps": 60,
@@ -84,10 +86,14 @@ def _digests(root: Path, pattern: str) -> dict[str, str]:
 
 
 def test_two_runs_from_nothing_give_byte_identical_trials_and_weights(tmp_path):
+    from csdw_core.pipeline import workers
+
+    assert workers.MIN_POOLED_SEEDS <= 5, "the config's chunk must go to a worker"
     a = _run(tmp_path, "a", "inline", "1")
     b = _run(tmp_path, "b", "threads", "2")
     c = _run(tmp_path, "c", "processes", "3")
     for pattern in (
+        "*/simulate-*/**/*.mcap",
         "*/train-*/policy/model.safetensors",
         "*/train-*/checkpoints/step_*/*.safetensors",
         "*/evaluate-*/eval/trials.parquet",
