@@ -204,7 +204,7 @@ ABLATION_PROFILES: dict[str, dict[str, Any]] = {
         },
         "report_dir": "reports/ablations-tiny",
     },
-    # `make ablations` (default): aimed at an hour on two cores (measured: 65.3 min at f07694b,
+    # `make ablations` (default): fits an hour on two cores (measured: 58.1 min at 323693f,
     # BENCHMARKS.md "Ablations"). Table 1's quick data, policy, training, trial seeds and
     # execution throughout (its stages are reused when they exist); the learned mechanism
     # points train training seed 0 only.
@@ -224,10 +224,11 @@ ABLATION_PROFILES: dict[str, dict[str, Any]] = {
         "weighting": {
             "arms": list(_QUICK_ARMS),
             # gamma 0 (= Command), 1 (default) and the Hybrid percentile 60 (= Table 1's
-            # Hybrid), 90: 12 policies and 600 trials, two points on each axis. One run from
-            # nothing took 70.1 min on two cores with 21 policies (gamma 0/1/2/4, percentile
-            # 40/60/90) and 65.3 min with 15 (gamma 0/1/4, 60/90), over the hour; gamma 0.5,
-            # 2, 4 and percentiles 40, 80 run in `full`.
+            # Hybrid), 90: 12 policies and 600 trials, two points on each axis: 58.1 min from
+            # nothing on two cores (323693f). With 21 policies (gamma 0/1/2/4, percentile
+            # 40/60/90) it took 70.1 min, with 15 (gamma 0/1/4, 60/90) 65.3 min, both before
+            # simulation went to the stage pool; gamma 0.5, 2, 4 and percentiles 40, 80 run
+            # in `full`.
             "learned_arms": list(_QUICK_LEARNED),
             "learned_tasks": ["cable_insertion"],
         },
