@@ -7,7 +7,8 @@ threads simulating four cable demonstrations each took 7.4 s against 3.9 s for o
 two processes 4.1-5.1 s), so both the Prefect flow
 (``flows.pipeline.stage_pool``) and the direct driver (:class:`ProcessExecutor`)
 send them to a ``spawn`` pool whose workers run :func:`init` once. A worker unpickles
-only this module and :mod:`csdw_core.pipeline.driver`: it is ready after torch, the
+only this module and :mod:`csdw_core.pipeline.driver` (and :mod:`csdw_core.ablations`
+for a replay): it is ready after torch, the
 trainer and the simulator are imported, never after Prefect's or MLflow's.
 """
 
@@ -111,11 +112,13 @@ class ProcessExecutor:
         return self.map(stage, work, group, [params])[0]
 
     def map(self, stage: str, work: str, group: str, params: Sequence) -> list:
-        futures = [
-            self.pool.submit(self.execute, stage, work, group, p) if in_pool(stage, p) else p
-            for p in params
-        ]  # submitted first, so the workers run while the caller runs the light ones
+        # the pooled runs are submitted first, so the workers run while this process runs the rest
+        pooled = {
+            i: self.pool.submit(self.execute, stage, work, group, p)
+            for i, p in enumerate(params)
+            if in_pool(stage, p)
+        }
         return [
-            f.result() if in_pool(stage, p) else self.execute(stage, work, group, p)
-            for f, p in zip(futures, params, strict=True)
+            pooled[i].result() if i in pooled else self.execute(stage, work, group, p)
+            for i, p in enumerate(params)
         ]
