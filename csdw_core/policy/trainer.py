@@ -14,7 +14,7 @@ Outputs in ``out_dir``::
     checkpoints/step_XXXXXXX/   resumable checkpoints (see checkpoint.py); checkpoints/last
     policy/                     the final policy (safetensors + config.json + stats.json)
     losses.csv, loss.png        per-step loss, weight mean and learning rate
-    train_result.json           summary (steps, final loss, samples/s)
+    train_result.json           summary (steps, final loss, samples/s; paths relative to out_dir)
 
 A run directory is resumed only when its resume key (setting, config, a content
 hash of the training examples and fingerprints of the dataset, labels, weights
@@ -106,8 +106,21 @@ class TrainResult:
     another CPU (kernels chosen by its instruction set) or torch build gives other bits."""
 
     def to_json(self) -> str:
+        """The summary written as ``train_result.json`` inside ``out_dir``.
+
+        Paths are written relative to ``out_dir`` (``"."``, ``"policy"``, ...): the
+        directory may be renamed after it is written (a pipeline stage trains in a
+        staging directory and publishes it atomically), and the file travels with it.
+        """
         d = asdict(self)
-        return json.dumps({k: str(v) if isinstance(v, Path) else v for k, v in d.items()}, indent=2)
+
+        def rel(v: Path) -> str:
+            try:
+                return Path(v).relative_to(self.out_dir).as_posix() or "."
+            except ValueError:
+                return str(v)
+
+        return json.dumps({k: rel(v) if isinstance(v, Path) else v for k, v in d.items()}, indent=2)
 
 
 def resolve_device(name: str) -> torch.device:

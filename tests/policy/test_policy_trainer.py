@@ -87,6 +87,18 @@ def test_resume_from_last_checkpoint_equals_uninterrupted(ts, tmp_path):
     assert again.steps == 6 and again.final_loss == resumed.final_loss
 
 
+def test_train_result_paths_stay_right_after_the_run_directory_moves(ts, tmp_path):
+    # a pipeline stage trains in a staging directory and renames it when done
+    r = fit(ts, tmp_path / ".stage.partial", _cfg(steps=3), progress=False)
+    moved = tmp_path / "stage"
+    r.out_dir.rename(moved)
+    stored = json.loads((moved / "train_result.json").read_text())
+    assert stored["out_dir"] == "." and stored["policy_dir"] == "policy"
+    for key in ("policy_dir", "losses_csv", "loss_png"):
+        assert (moved / stored[key]).exists(), key
+    assert ".partial" not in json.dumps(stored)
+
+
 def test_run_dir_of_another_config_or_foreign_dir_is_refused(ts, tmp_path):
     fit(ts, tmp_path / "run", _cfg(steps=3), progress=False)
     with pytest.raises(ConfigError):
