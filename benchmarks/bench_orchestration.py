@@ -376,6 +376,10 @@ def measure(
             result["ratio flow / direct-pool (the orchestration alone)"] = round(
                 runs["flow"]["wall_s"] / runs["direct-pool"]["wall_s"], 3
             )
+            if "direct" not in runs:
+                result["identical trial outcomes flow / direct-pool"] = _same_outcomes(
+                    root, "direct-pool", "flow"
+                )
         result["breakdown_s"] = {v: breakdown(r) for v, r in runs.items()}
         result["stage_bodies_s"] = {
             v: {k: round(x, 1) for k, x in sorted(r["stage_bodies_s"].items())}

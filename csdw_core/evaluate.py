@@ -355,6 +355,14 @@ def _worker_init() -> None:
     import csdw_core.sim  # noqa: F401  (registers the envs in the worker)
 
 
+def _pool_worker_init() -> None:
+    """A rollout pool worker's start: it leaves with a killed parent (workers.watch_parent)."""
+    from csdw_core.pipeline.workers import watch_parent
+
+    watch_parent()
+    _worker_init()
+
+
 TRIALS_PER_EXTRA_WORKER = 8
 """Default pool sizing, from issue 16's measurement on the shared 2-core machine with a
 bytecode-compiled venv: a spawned worker starts in 2.4-3.7 s, and two workers beat one
@@ -488,7 +496,7 @@ def evaluate(
                     torch.set_num_threads(threads)
         else:
             ctx = mp.get_context("spawn")
-            with ctx.Pool(n_workers, initializer=_worker_init) as pool:
+            with ctx.Pool(n_workers, initializer=_pool_worker_init) as pool:
                 for recs in pool.imap_unordered(_trial_worker, jobs):
                     records.extend(recs)
                     bar.advance(tid, len(recs))
