@@ -30,6 +30,8 @@ copies, model logging, registry) and the rest.
         --variants direct,flow,flow-before --before-code /tmp/csdw-main
     .venv/bin/python -m benchmarks.bench_orchestration --profile tiny \\
         --variants direct,direct-pool,flow
+    .venv/bin/python -m benchmarks.bench_orchestration --profile quick \\
+        --variants direct-pool,flow --tasks cable_insertion   # quick's budget, one task
 """
 
 from __future__ import annotations
@@ -218,7 +220,14 @@ def child(mode: str, cfg_json: str, out: Path) -> None:
 
 
 # --------------------------------------------------------------- parent side
-def _run(variant: str, profile: str, root: Path, api_env: dict, before_code: Path | None) -> dict:
+def _run(
+    variant: str,
+    profile: str,
+    root: Path,
+    api_env: dict,
+    before_code: Path | None,
+    tasks: list[str] | None = None,
+) -> dict:
     mode = variant if variant in ("direct", "direct-pool") else "flow"
     d = root / variant
     (d / "mlruns").mkdir(parents=True, exist_ok=True)
@@ -228,6 +237,8 @@ def _run(variant: str, profile: str, root: Path, api_env: dict, before_code: Pat
         "report_dir": str(d / "report"),
         "evaluation": {"videos": 0},
     }
+    if tasks:
+        cfg["source"] = {"tasks": tasks}  # the profile's budget per task, fewer tasks
     env = dict(
         os.environ,
         PREFECT_HOME=str(d / "prefect"),
@@ -329,7 +340,11 @@ def _same_outcomes(root: Path, a: str, b: str) -> bool:
 
 
 def measure(
-    profile: str, variants: list[str], before_code: Path | None = None, keep: Path | None = None
+    profile: str,
+    variants: list[str],
+    before_code: Path | None = None,
+    keep: Path | None = None,
+    tasks: list[str] | None = None,
 ) -> dict:
     from csdw_core.threads import THREADS_ENV, resolve_threads
     from flows.services import local_api, local_api_down
@@ -348,11 +363,12 @@ def measure(
                 t0 = time.perf_counter()
                 api_env = local_api(api_state, timeout=180)
                 server_s = round(time.perf_counter() - t0, 1)
-            runs = {v: _run(v, profile, root, api_env, before_code) for v in variants}
+            runs = {v: _run(v, profile, root, api_env, before_code, tasks) for v in variants}
         finally:
             local_api_down(api_state)
         result: dict = {
             "profile": profile,
+            "tasks": tasks or "the profile's",
             "torch_threads": os.environ[THREADS_ENV],
             "load_avg_before": [round(x, 2) for x in load_before],
             "load_avg_after": [round(x, 2) for x in os.getloadavg()],
@@ -403,6 +419,12 @@ if __name__ == "__main__":
     parser.add_argument("--variants", default="direct,flow")
     parser.add_argument("--before-code", type=Path, help="checkout whose flows/ is 'before'")
     parser.add_argument("--keep", type=Path, help="keep the runs' directories here")
+    parser.add_argument(
+        "--tasks",
+        help="comma-separated benchmark tasks (default: the profile's); each keeps the "
+        "profile's budget (demonstrations, training, trials)",
+    )
     args = parser.parse_args()
-    res = measure(args.profile, args.variants.split(","), args.before_code, args.keep)
+    tasks = args.tasks.split(",") if args.tasks else None
+    res = measure(args.profile, args.variants.split(","), args.before_code, args.keep, tasks)
     print(json.dumps(res, indent=2))
