@@ -31,7 +31,14 @@ from csdw_core.pipeline.config import PipelineConfig
 from csdw_core.pipeline.stages.base import StageParams, StageResult
 from csdw_core.pipeline.store import flatten
 from flows.progress import RunProgress
-from flows.tracking import PIPELINE_EXPERIMENT, Tracker, git_commit, run_name, short_task
+from flows.tracking import (
+    PIPELINE_EXPERIMENT,
+    Tracker,
+    curve_points,
+    git_commit,
+    run_name,
+    short_task,
+)
 
 IO_STAGES = ("simulate", "ingest")
 """Stages that only read and write files: the only ones that retry."""
@@ -319,13 +326,8 @@ class MlflowHooks:
             },
         )
         history = Path(trained.history)
-        if history.exists():
-            losses = pd.read_csv(history)
-            rows = [
-                (int(r["step"]), {f"train/{k}": float(r[k]) for k in losses.columns if k != "step"})
-                for _, r in losses.iterrows()
-            ]
-            t.log_metric_history(run, rows)
+        if history.exists():  # at most MAX_CURVE_POINTS window means per metric
+            t.log_metric_history(run, curve_points(pd.read_csv(history)))
         t.log_metrics(
             run,
             {f"train/{k}": v for k, v in trained.metrics().items()}

@@ -235,6 +235,39 @@ def retry_duplicate(fn: Any, *args: Any, attempts: int = 4, **kwargs: Any) -> An
     return None
 
 
+MAX_CURVE_POINTS = 1000
+"""Points per metric of a training curve logged to MLflow (:func:`curve_points`)."""
+
+
+def curve_points(
+    losses: Any, prefix: str = "train/", max_points: int = MAX_CURVE_POINTS
+) -> list[tuple[int, dict[str, float]]]:
+    """A per-step training curve (``losses.csv``: ``step`` + one column per metric) as at
+    most ``max_points`` points per metric: the mean over each run of ``ceil(n / max_points)``
+    consecutive steps, at the run's last step.
+
+    Every step of the quick profile's 32,000-step trainings, five metrics each, is 1.9 M
+    points for 12 policies: 405 s of the flow process's logging thread into the sqlite
+    store, competing with the two stage workers for two cores (issue 15's quick pair). The
+    per-step curve stays in the run as artifact ``checkpoint/losses.csv``.
+    """
+    if max_points < 1:
+        raise ValueError(f"max_points must be >= 1, got {max_points}")
+    n = len(losses)
+    if n == 0:
+        return []
+    every = math.ceil(n / max_points)
+    cols = [c for c in losses.columns if c != "step"]
+    frame = losses.reset_index(drop=True)
+    groups = frame.index // every
+    means = frame[cols].groupby(groups).mean()
+    steps = frame["step"].groupby(groups).max()
+    return [
+        (int(step), {f"{prefix}{c}": float(v) for c, v in row.items()})
+        for step, row in zip(steps.tolist(), means.to_dict("records"), strict=True)
+    ]
+
+
 def _param_value(v: Any) -> str:
     s = str(v)
     return s if len(s) <= MAX_PARAM_LEN else s[: MAX_PARAM_LEN - 3] + "..."
