@@ -356,8 +356,8 @@ def _worker_init() -> None:
 
 
 def _pool_worker_init() -> None:
-    """A rollout pool worker's start: it leaves with a killed parent (workers.watch_parent)."""
-    from csdw_core.pipeline.workers import watch_parent
+    """A rollout pool worker's start: it leaves with a killed parent (processes.watch_parent)."""
+    from csdw_core.processes import watch_parent
 
     watch_parent()
     _worker_init()

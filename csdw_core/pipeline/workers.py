@@ -50,42 +50,12 @@ PRELOAD = (
 simulates and ingests) rather than inside the first training's or rollout's timed body."""
 
 
-PARENT_POLL_S = 1.0
-"""How often a stage worker checks that the process that started it is still alive."""
-
-
-def _exit_with_parent(parent: int, every_s: float) -> None:
-    """Exit this worker once ``parent`` is gone (this process re-parented).
-
-    A driver killed outright (SIGKILL, the OOM killer, a CI timeout) cannot stop its pool,
-    and its workers would finish the stage they run (minutes of training) for no one while
-    holding that stage directory's lock. Leaving at once is what a kill of the worker
-    itself does, which every stage survives: outputs are published atomically and a
-    rerun resumes training from its last checkpoint.
-    """
-    import time
-
-    while os.getppid() == parent:
-        time.sleep(every_s)
-    os._exit(70)
-
-
-def watch_parent(every_s: float = PARENT_POLL_S) -> None:
-    """In a pool worker (only there): exit when the process that started it is gone."""
-    import threading
-
-    threading.Thread(
-        target=_exit_with_parent,
-        args=(os.getppid(), every_s),
-        name="csdw-parent-watch",
-        daemon=True,
-    ).start()
-
-
 def init() -> None:
-    """Watch the parent (:func:`watch_parent`); set torch's threads by the one thread policy
-    (csdw_core/threads.py); import :data:`PRELOAD`."""
+    """Watch the parent (:func:`csdw_core.processes.watch_parent`); set torch's threads by
+    the one thread policy (csdw_core/threads.py); import :data:`PRELOAD`."""
     import importlib
+
+    from csdw_core.processes import watch_parent
 
     watch_parent()
     import torch
