@@ -30,12 +30,18 @@ def _exit_with_parent(parent: int, every_s: float) -> None:
 
 
 def watch_parent(every_s: float = PARENT_POLL_S) -> None:
-    """In a pool worker (only there): exit when the process that started it is gone."""
+    """In a pool worker (only there): exit when the process that started it is gone.
+
+    The parent is the one multiprocessing recorded at the spawn, so a driver that died
+    before this worker got here is caught too (``os.getppid()`` would already name init).
+    """
+    import multiprocessing
     import threading
 
+    parent = multiprocessing.parent_process()
     threading.Thread(
         target=_exit_with_parent,
-        args=(os.getppid(), every_s),
+        args=(parent.pid if parent is not None else os.getppid(), every_s),
         name="csdw-parent-watch",
         daemon=True,
     ).start()

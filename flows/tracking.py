@@ -243,8 +243,8 @@ def curve_points(
     losses: Any, prefix: str = "train/", max_points: int = MAX_CURVE_POINTS
 ) -> list[tuple[int, dict[str, float]]]:
     """A per-step training curve (``losses.csv``: ``step`` + one column per metric) as at
-    most ``max_points`` points per metric: the mean over each run of ``ceil(n / max_points)``
-    consecutive steps, at the run's last step.
+    most ``max_points`` points per metric: the mean over each window of
+    ``ceil(n / max_points)`` consecutive steps, logged at the window's last step.
 
     Every step of the quick profile's 32,000-step trainings, five metrics each, is 1.9 M
     points for 12 policies: 405 s of the flow process's logging thread into the sqlite

@@ -116,7 +116,7 @@ class TrainResult:
 
         def rel(v: Path) -> str:
             try:
-                return Path(v).relative_to(self.out_dir).as_posix() or "."
+                return Path(v).relative_to(self.out_dir).as_posix()
             except ValueError:
                 return str(v)
 
