@@ -164,16 +164,26 @@ def child(mode: str, cfg_json: str, out: Path) -> None:
         driver.run_direct(cfg, processes=cfg.max_workers)
     else:
         t0 = time.perf_counter()
-        import prefect.server.api.server as server
-
         import flows.pipeline as fp
         import flows.tracking as ft
 
         timings["imports: prefect + mlflow + flows"] = time.perf_counter() - t0
         _wrap_executor(fp.PrefectExecutor, timings, bodies, tasks)
-        _timed(
-            server.SubprocessASGIServer, "start", "prefect: ephemeral API start", timings, counts
-        )
+        if not os.environ.get("PREFECT_API_URL"):
+            # An ephemeral API: the flow imports Prefect's server to start it, so its import
+            # counts here. Against a server of its own the flow process never imports it
+            # (recorded below); importing it just to time it cost ~4 s of the flow's wall.
+            t0 = time.perf_counter()
+            import prefect.server.api.server as server
+
+            timings["imports: prefect server (ephemeral API)"] = time.perf_counter() - t0
+            _timed(
+                server.SubprocessASGIServer,
+                "start",
+                "prefect: ephemeral API start",
+                timings,
+                counts,
+            )
         _timed(fp.MlflowHooks, "__init__", "mlflow: store + pipeline run", timings, counts)
         init = fp.MlflowHooks.__init__
 
@@ -215,6 +225,7 @@ def child(mode: str, cfg_json: str, out: Path) -> None:
         "counts": dict(counts),
         "stage_bodies_s": dict(bodies),
         "task_runs": dict(tasks),
+        "prefect server imported by the flow process": "prefect.server.api.server" in sys.modules,
     }
     out.write_text(json.dumps(record, indent=2))
 
@@ -402,6 +413,11 @@ def measure(
             for v, r in runs.items()
         }
         result["task_runs"] = {v: sum(r["task_runs"].values()) for v, r in runs.items()}
+        result["prefect server imported by the flow process"] = {
+            v: r["prefect server imported by the flow process"]
+            for v, r in runs.items()
+            if "prefect server imported by the flow process" in r
+        }
     return result
 
 
