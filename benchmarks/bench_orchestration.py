@@ -40,6 +40,7 @@ import argparse
 import functools
 import json
 import os
+import resource
 import signal
 import subprocess
 import sys
@@ -226,6 +227,7 @@ def child(mode: str, cfg_json: str, out: Path) -> None:
         "stage_bodies_s": dict(bodies),
         "task_runs": dict(tasks),
         "prefect server imported by the flow process": "prefect.server.api.server" in sys.modules,
+        "driver_cpu_s": _cpu_s(resource.RUSAGE_SELF),
     }
     out.write_text(json.dumps(record, indent=2))
 
@@ -238,6 +240,7 @@ def _run(
     api_env: dict,
     before_code: Path | None,
     tasks: list[str] | None = None,
+    server_pid: int | None = None,
 ) -> dict:
     mode = variant if variant in ("direct", "direct-pool") else "flow"
     d = root / variant
@@ -267,6 +270,8 @@ def _run(
             raise SystemExit("variant flow-before needs --before-code DIR")
         env["PYTHONPATH"] = str(before_code)
     out = d / "timings.json"
+    server_cpu = _proc_cpu_s(server_pid)
+    tree_cpu = _cpu_s(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     started = time.time()
     proc = subprocess.run(
@@ -278,6 +283,8 @@ def _run(
     )
     wall = time.perf_counter() - start
     ended = time.time()
+    tree_cpu = _cpu_s(resource.RUSAGE_CHILDREN) - tree_cpu
+    server_cpu = _proc_cpu_s(server_pid) - server_cpu if server_cpu is not None else None
     if proc.returncode != 0:
         raise RuntimeError(f"{variant} run failed:\n{proc.stderr[-4000:]}")
     rec = json.loads(out.read_text())
@@ -289,7 +296,29 @@ def _run(
         "interpreter teardown": ended - clock["atexit_done"],
     }
     rec["load_avg_1m_after"] = os.getloadavg()[0]
+    rec["cpu_s"] = {
+        "the run's processes (driver + stage workers)": round(tree_cpu, 1),
+        "driver process": round(rec.pop("driver_cpu_s"), 1),
+    }
+    if server_cpu is not None:
+        rec["cpu_s"]["prefect server during the run (shared machine)"] = round(server_cpu, 1)
     return rec
+
+
+def _cpu_s(who: int) -> float:
+    r = resource.getrusage(who)
+    return r.ru_utime + r.ru_stime
+
+
+def _proc_cpu_s(pid: int | None) -> float | None:
+    """CPU seconds (user + system) of a live process from ``/proc``; None if unreadable."""
+    if pid is None:
+        return None
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def breakdown(rec: dict) -> dict[str, float]:
@@ -358,7 +387,7 @@ def measure(
     tasks: list[str] | None = None,
 ) -> dict:
     from csdw_core.threads import THREADS_ENV, resolve_threads
-    from flows.services import local_api, local_api_down
+    from flows.services import local_api, local_api_down, read_pid
 
     os.environ[THREADS_ENV] = str(resolve_threads())  # every process the same torch threads
     # `timeout` or a kill sends SIGTERM: exit through the `finally` that stops the server
@@ -368,13 +397,17 @@ def measure(
         api_state = root / "prefect-api"
         api_env: dict = {}
         server_s = None
+        server_pid = None
         load_before = os.getloadavg()
         try:
             if "flow" in variants:
                 t0 = time.perf_counter()
                 api_env = local_api(api_state, timeout=180)
                 server_s = round(time.perf_counter() - t0, 1)
-            runs = {v: _run(v, profile, root, api_env, before_code, tasks) for v in variants}
+            server_pid = read_pid(api_state.resolve(), "prefect")
+            runs = {
+                v: _run(v, profile, root, api_env, before_code, tasks, server_pid) for v in variants
+            }
         finally:
             local_api_down(api_state)
         result: dict = {
@@ -413,6 +446,7 @@ def measure(
             for v, r in runs.items()
         }
         result["task_runs"] = {v: sum(r["task_runs"].values()) for v, r in runs.items()}
+        result["cpu_s"] = {v: r["cpu_s"] for v, r in runs.items()}
         result["prefect server imported by the flow process"] = {
             v: r["prefect server imported by the flow process"]
             for v, r in runs.items()
