@@ -42,6 +42,7 @@ import json
 import os
 import resource
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -455,6 +456,30 @@ def measure(
     return result
 
 
+def repeat_summary(results: list[dict]) -> dict:
+    """Each ratio of repeated invocations: per run, median, min and max (a short run is noisy).
+
+    The runs are invocations one after another on one machine; a variant's outcomes
+    must match its baseline's in every one of them.
+    """
+    keys = [k for k in results[0] if k.startswith("ratio ")]
+    out: dict = {"runs": len(results)}
+    for k in keys:
+        xs = [r[k] for r in results if k in r]
+        out[k] = {
+            "median": round(statistics.median(xs), 3),
+            "min": min(xs),
+            "max": max(xs),
+            "per run": xs,
+        }
+    same = [k for k in results[0] if k.startswith("identical trial outcomes")]
+    out["identical trial outcomes in every run"] = all(
+        r.get(k) is True for r in results for k in same
+    )
+    out["wall_s per run"] = [r["wall_s"] for r in results]
+    return out
+
+
 def main(quick: bool = False) -> dict:
     return measure("tiny" if quick else "small", ["direct", "direct-pool", "flow"])
 
@@ -474,7 +499,25 @@ if __name__ == "__main__":
         help="comma-separated benchmark tasks (default: the profile's); each keeps the "
         "profile's budget (demonstrations, training, trials)",
     )
+    parser.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        help="invocations one after another; reports each ratio's median and range "
+        "(the tiny profile's runs last under a minute and vary by 20 %% between runs)",
+    )
     args = parser.parse_args()
+    if args.repeat < 1:
+        parser.error("--repeat must be at least 1")
     tasks = args.tasks.split(",") if args.tasks else None
-    res = measure(args.profile, args.variants.split(","), args.before_code, args.keep, tasks)
-    print(json.dumps(res, indent=2))
+    variants = args.variants.split(",")
+    results = []
+    for i in range(args.repeat):
+        keep = args.keep / f"run{i}" if args.keep and args.repeat > 1 else args.keep
+        results.append(measure(args.profile, variants, args.before_code, keep, tasks))
+        if args.repeat > 1:
+            print(f"run {i + 1}/{args.repeat}: {results[-1]['wall_s']}", file=sys.stderr)
+    if args.repeat == 1:
+        print(json.dumps(results[0], indent=2))
+    else:
+        print(json.dumps({"summary": repeat_summary(results), "runs": results}, indent=2))
