@@ -17,19 +17,21 @@ sequence (:func:`csdw_core.pipeline.driver.drive`); every run must produce the d
 run's trial outcomes.
 
 Every run is instrumented from inside (the child process wraps the executor, the
-MLflow hooks and tracker methods, and Prefect's ephemeral server start), so the
-output breaks the wall time down: interpreter and imports, Prefect API start,
-flow start-up, stage bodies per stage (the stages' own ``seconds``), task-run
+MLflow hooks and tracker methods, and Prefect's ephemeral server start when the run
+starts one), so the output breaks the wall time down: interpreter and imports, Prefect
+API start, flow start-up, stage bodies per stage (the stages' own ``seconds``), task-run
 overhead (executor wall minus stage bodies; negative when parallel maps win),
 MLflow by kind (store creation + pipeline run, runs, params, metrics, artifact
-copies, model logging, registry) and the rest.
+copies, model logging, registry) and the rest; and CPU seconds per run (its process
+tree, its driver process, the reused Prefect server during it). ``--repeat N`` runs
+the invocation N times and reports each ratio's median and range.
 
     .venv/bin/python -m benchmarks orchestration            # profile small: direct, direct-pool, flow
     .venv/bin/python -m benchmarks orchestration --quick    # profile tiny
     .venv/bin/python -m benchmarks.bench_orchestration --profile small \\
         --variants direct,flow,flow-before --before-code /tmp/csdw-main
     .venv/bin/python -m benchmarks.bench_orchestration --profile tiny \\
-        --variants direct,direct-pool,flow
+        --variants direct,direct-pool,flow --repeat 4
     .venv/bin/python -m benchmarks.bench_orchestration --profile quick \\
         --variants direct-pool,flow --tasks cable_insertion   # quick's budget, one task
 """
