@@ -314,14 +314,16 @@ def _cpu_s(who: int) -> float:
 
 
 def _proc_cpu_s(pid: int | None) -> float | None:
-    """CPU seconds (user + system) of a live process from ``/proc``; None if unreadable."""
+    """CPU seconds (user + system) of a live process; None without one."""
+    import psutil
+
     if pid is None:
         return None
     try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except (OSError, IndexError):
+        t = psutil.Process(pid).cpu_times()
+    except psutil.Error:
         return None
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return t.user + t.system
 
 
 def breakdown(rec: dict) -> dict[str, float]:
@@ -407,7 +409,7 @@ def measure(
                 t0 = time.perf_counter()
                 api_env = local_api(api_state, timeout=180)
                 server_s = round(time.perf_counter() - t0, 1)
-            server_pid = read_pid(api_state.resolve(), "prefect")
+                server_pid = read_pid(api_state.resolve(), "prefect")
             runs = {
                 v: _run(v, profile, root, api_env, before_code, tasks, server_pid) for v in variants
             }
@@ -453,7 +455,7 @@ def measure(
         result["prefect server imported by the flow process"] = {
             v: r["prefect server imported by the flow process"]
             for v, r in runs.items()
-            if "prefect server imported by the flow process" in r
+            if v.startswith("flow")
         }
     return result
 
