@@ -6,7 +6,9 @@ same profile and with the same torch threads (``CSDW_TORCH_THREADS`` set to
 included). ``direct`` calls :func:`csdw_core.pipeline.driver.run_direct` (no
 Prefect, no MLflow); ``flow`` calls flow ``csdw`` against a local Prefect server
 in its own process, started once before the runs and reused
-(:func:`flows.services.local_api`), with a fresh sqlite MLflow store;
+(:func:`flows.services.local_api`), with a sqlite MLflow store created and migrated
+just before the run (a user's store persists from run to run; its one-time creation is
+reported beside the ratios, as the server's start is);
 ``flow-before`` runs the flow code of another checkout (``--before-code DIR``,
 e.g. ``git archive main``) the way it ran there (ephemeral Prefect API);
 ``direct-pool`` is ``run_direct(processes=max_workers)``: the flow's parallelism
@@ -74,24 +76,31 @@ def _timed(owner, name: str, key: str, timings: dict, counts: dict) -> None:
 
 
 def _wrap_executor(cls, timings: dict, bodies: dict, tasks: dict) -> None:
+    """Time ``cls.run`` and ``cls.map``; a call made inside another (``ProcessExecutor.run``
+    is its ``map`` of one) counts once, in the outer call."""
     run, mapped = cls.run, cls.map
+    depth = threading.local()
 
-    def _record(stage: str, t0: float, results: list) -> None:
-        timings["executor calls (wall)"] += time.perf_counter() - t0
-        bodies[stage] += sum(float(r.seconds) for r in results)
-        tasks[stage] += len(results)
+    def _timed_call(fn, self, stage, work, group, params, as_list):
+        outer = not getattr(depth, "n", 0)
+        depth.n = getattr(depth, "n", 0) + 1
+        t0 = time.perf_counter()
+        try:
+            out = fn(self, stage, work, group, params)
+        finally:
+            depth.n -= 1
+        if outer:
+            results = list(out) if as_list else [out]
+            timings["executor calls (wall)"] += time.perf_counter() - t0
+            bodies[stage] += sum(float(r.seconds) for r in results)
+            tasks[stage] += len(results)
+        return out
 
     def run_w(self, stage, work, group, params):
-        t0 = time.perf_counter()
-        result = run(self, stage, work, group, params)
-        _record(stage, t0, [result])
-        return result
+        return _timed_call(run, self, stage, work, group, params, False)
 
     def map_w(self, stage, work, group, params):
-        t0 = time.perf_counter()
-        results = mapped(self, stage, work, group, params)
-        _record(stage, t0, list(results))
-        return results
+        return _timed_call(mapped, self, stage, work, group, params, True)
 
     cls.run, cls.map = run_w, map_w
 
@@ -134,6 +143,7 @@ def child(mode: str, cfg_json: str, out: Path) -> None:
     counts: dict[str, int] = defaultdict(int)
     bodies: dict[str, float] = defaultdict(float)
     tasks: dict[str, int] = defaultdict(int)
+    cpu: dict[str, float] = defaultdict(float)
     t0 = time.perf_counter()
     import torch
 
@@ -156,6 +166,17 @@ def child(mode: str, cfg_json: str, out: Path) -> None:
             marks["drive_out"] = time.perf_counter()
 
     driver.drive = drive_w
+    execute = driver.execute
+
+    @functools.wraps(execute)
+    def execute_w(stage, work, group, params):  # runs here only for stages kept in this process
+        c0 = time.thread_time()
+        try:
+            return execute(stage, work, group, params)
+        finally:
+            cpu["stages run in this process"] += time.thread_time() - c0
+
+    driver.execute = execute_w
     if mode == "direct":
         _wrap_executor(driver.InlineExecutor, timings, bodies, tasks)
         marks["call"] = time.perf_counter()
@@ -199,21 +220,62 @@ def child(mode: str, cfg_json: str, out: Path) -> None:
         fp.MlflowHooks.__init__ = init_w
         background = getattr(fp, "BackgroundHooks", None)
         inner = "mlflow hooks, background thread" if background else "mlflow hooks in drive"
+        if background is not None:  # CPU of the logging thread (it shares the cores with stages)
+            call, make_init = background._call, background.__init__
+
+            def call_w(self, *args, **kwargs):
+                c0 = time.thread_time()
+                try:
+                    return call(self, *args, **kwargs)
+                finally:
+                    cpu["mlflow thread: hooks"] += time.thread_time() - c0
+
+            def bg_init_w(self, make):
+                def make_w():
+                    c0 = time.thread_time()
+                    try:
+                        return make()
+                    finally:
+                        cpu["mlflow thread: import, store, pipeline run"] += time.thread_time() - c0
+
+                make_init(self, make_w)
+
+            background._call, background.__init__ = call_w, bg_init_w
         for name in HOOKS:
             _timed(fp.MlflowHooks, name, inner, timings, counts)
             if background is not None:
                 _timed(background, name, "mlflow hooks in drive", timings, counts)
         for name, kind in TRACKER_KINDS.items():
             _timed(ft.Tracker, name, kind, timings, counts)
-        for name in ("log_policy_model", "register_best"):
-            key = "mlflow: model logging" if name == "log_policy_model" else "mlflow: registry"
-            # imported by flows.pipeline (before) or, lazily, from flows.models (now)
-            if hasattr(fp, name):
+        model_fns = {
+            "log_policy_model": "mlflow: model logging",
+            "register_best": "mlflow: registry",
+        }
+        if all(hasattr(fp, name) for name in model_fns):  # imported by flows.pipeline (before)
+            for name, key in model_fns.items():
                 _timed(fp, name, key, timings, counts)
-            else:
-                import flows.models as fm
+        else:
+            # flows.models (mlflow) is imported by the first hook that needs it, on the logging
+            # thread: wrapped there, at that moment, as importing it here would put mlflow's
+            # import (about 2 s) on the flow's critical path, where the flow never has it
+            lock = threading.Lock()
 
-                _timed(fm, name, key, timings, counts)
+            def wrap_models() -> None:
+                with lock:
+                    import flows.models as fm
+
+                    if not hasattr(fm.log_policy_model, "__wrapped__"):
+                        for name, key in model_fns.items():
+                            _timed(fm, name, key, timings, counts)
+
+            for hook in ("policy_done", "task_done"):
+                original = getattr(fp.MlflowHooks, hook)
+
+                def hook_w(self, *args, _original=original, **kwargs):
+                    wrap_models()
+                    return _original(self, *args, **kwargs)
+
+                setattr(fp.MlflowHooks, hook, hook_w)
         marks["call"] = time.perf_counter()
         fp.full_pipeline(cfg)
     marks["end"] = time.perf_counter()
@@ -231,6 +293,7 @@ def child(mode: str, cfg_json: str, out: Path) -> None:
         "task_runs": dict(tasks),
         "prefect server imported by the flow process": "prefect.server.api.server" in sys.modules,
         "driver_cpu_s": _cpu_s(resource.RUSAGE_SELF),
+        "thread_cpu_s": dict(cpu),
     }
     out.write_text(json.dumps(record, indent=2))
 
@@ -272,6 +335,9 @@ def _run(
         if before_code is None:
             raise SystemExit("variant flow-before needs --before-code DIR")
         env["PYTHONPATH"] = str(before_code)
+    store_s = None
+    if mode == "flow":  # the store exists before the run, as a user's does after the first
+        store_s = _create_store(env["MLFLOW_TRACKING_URI"], env)
     out = d / "timings.json"
     server_cpu = _proc_cpu_s(server_pid)
     tree_cpu = _cpu_s(resource.RUSAGE_CHILDREN)
@@ -299,13 +365,40 @@ def _run(
         "interpreter teardown": ended - clock["atexit_done"],
     }
     rec["load_avg_1m_after"] = os.getloadavg()[0]
+    rec["store_s"] = store_s
     rec["cpu_s"] = {
         "the run's processes (driver + stage workers)": round(tree_cpu, 1),
         "driver process": round(rec.pop("driver_cpu_s"), 1),
     }
+    for k, v in rec.pop("thread_cpu_s", {}).items():
+        rec["cpu_s"][f"driver, {k}"] = round(v, 1)
     if server_cpu is not None:
         rec["cpu_s"]["prefect server during the run (shared machine)"] = round(server_cpu, 1)
     return rec
+
+
+def _create_store(uri: str, env: dict) -> float:
+    """Create and migrate the sqlite MLflow store at ``uri`` in a process of its own (seconds).
+
+    A user's store (``mlruns/mlflow.db``) persists from run to run: only the first run
+    creates it (about 3 s of CPU: MLflow's migrations from an empty database). Like the
+    Prefect server, it is set up once before the measured run and its cost reported
+    beside the ratios (``mlflow store creation``), not inside the flow's wall.
+    """
+    code = (
+        "import sys; from mlflow.tracking import MlflowClient; "
+        "MlflowClient(tracking_uri=sys.argv[1]).search_experiments()"
+    )
+    t0 = time.perf_counter()
+    subprocess.run(
+        [sys.executable, "-c", code, uri],
+        env=env,
+        cwd=Path(uri.removeprefix("sqlite:///")).parent,
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    return time.perf_counter() - t0
 
 
 def _cpu_s(who: int) -> float:
@@ -426,6 +519,11 @@ def measure(
         }
         if server_s is not None:
             result["local prefect server start (once, reused; not in flow wall)"] = server_s
+        stores = {v: round(r["store_s"], 1) for v, r in runs.items() if r.get("store_s")}
+        if stores:
+            result["mlflow store creation (once per store, before the run; not in flow wall)"] = (
+                stores
+            )
         if "direct" in runs:
             base = runs["direct"]["wall_s"]
             for v in runs:
@@ -434,8 +532,8 @@ def measure(
                 result[f"ratio {v} / direct"] = round(runs[v]["wall_s"] / base, 3)
                 result[f"identical trial outcomes {v}"] = _same_outcomes(root, "direct", v)
             if server_s is not None and "flow" in runs:
-                result["ratio flow / direct, server start included"] = round(
-                    (runs["flow"]["wall_s"] + server_s) / base, 3
+                result["ratio flow / direct, server start and store creation included"] = round(
+                    (runs["flow"]["wall_s"] + server_s + runs["flow"]["store_s"]) / base, 3
                 )
         if "direct-pool" in runs and "flow" in runs:
             result["ratio flow / direct-pool (the orchestration alone)"] = round(
