@@ -15,6 +15,7 @@ the two things that make it a Prefect flow with MLflow tracking:
 """
 
 import contextlib
+import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -134,12 +135,26 @@ def _stage_task(stage: str, work: str, group: str, params: StageParams, label: s
     return in_stage_pool(driver.execute, stage, work, group, params)
 
 
+_IN_FLOW_PROCESS = threading.Lock()
+"""Held by a stage run that stays in the flow process while a stage pool is open."""
+
+
 def in_stage_pool(execute, stage: str, work: str, group: str, params: StageParams) -> StageResult:
     """``execute(stage, ...)`` in this flow run's stage pool when the run is heavy
-    (``workers.in_pool``) and a pool is open (:func:`stage_processes`), else here."""
-    if _STAGE_POOL and workers.in_pool(stage, params):
+    (``workers.in_pool``) and a pool is open (:func:`stage_processes`), else here.
+
+    With a pool open, the runs that stay here go one at a time, in the order the task
+    runner starts them, as :class:`csdw_core.pipeline.workers.ProcessExecutor` runs them:
+    two threads of a mapped stage (the tiny profile's two simulation chunks, the score
+    parts) would take turns on the GIL, each slower than alone and together more CPU
+    than in turn, on the cores the stage workers and MLflow's logging thread need.
+    """
+    if not _STAGE_POOL:
+        return execute(stage, work, group, params)
+    if workers.in_pool(stage, params):
         return _STAGE_POOL[-1].submit(execute, stage, work, group, params).result()
-    return execute(stage, work, group, params)
+    with _IN_FLOW_PROCESS:
+        return execute(stage, work, group, params)
 
 
 TASKS = {
