@@ -98,9 +98,23 @@ def basic_auth_header(auth_string: str) -> dict[str, str]:
     return {"Authorization": "Basic " + base64.b64encode(auth_string.encode()).decode()}
 
 
+RECORDER_SETTINGS = {
+    "PREFECT_SERVER_SERVICES_TASK_RUN_RECORDER_BATCH_SIZE": "100",
+    "PREFECT_SERVER_SERVICES_TASK_RUN_RECORDER_FLUSH_INTERVAL": "1",
+}
+"""The task-run recorder writes up to 100 task-run events per transaction, at least every
+second (Prefect's default: each event in a transaction of its own, flushed every 5 s).
+Prefect 3 clients report task-run states as events that this service writes to the
+database; one by one, 50 task runs of trivial tasks cost the server 2.7 s of CPU, in
+batches 1.0-1.1 s (``benchmarks/bench_orchestration.py``'s notes, BENCHMARKS.md), on the
+cores the stages need. The records are the same: the recorder's bulk path is Prefect's own."""
+
+
 def prefect_server_env(port: int, auth_string: str) -> dict[str, str]:
-    """Settings that lock a Prefect server down: basic auth on, CORS only for its own UI."""
+    """Settings of a Prefect server this project starts: basic auth on, CORS only for its
+    own UI, task-run events recorded in batches (:data:`RECORDER_SETTINGS`)."""
     return {
+        **RECORDER_SETTINGS,
         "PREFECT_SERVER_API_HOST": HOST,
         "PREFECT_SERVER_API_PORT": str(port),
         "PREFECT_SERVER_API_AUTH_STRING": auth_string,

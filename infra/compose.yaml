@@ -83,6 +83,9 @@ services:
       PREFECT_SERVER_API_AUTH_STRING: ${PREFECT_API_AUTH_STRING:?set PREFECT_API_AUTH_STRING (user:password)}
       PREFECT_SERVER_API_CORS_ALLOWED_ORIGINS: ${PREFECT_UI_ORIGIN:-http://127.0.0.1:4200}
       PREFECT_SERVER_ANALYTICS_ENABLED: "false"
+      # task-run events in batches (flows.services.RECORDER_SETTINGS)
+      PREFECT_SERVER_SERVICES_TASK_RUN_RECORDER_BATCH_SIZE: "100"
+      PREFECT_SERVER_SERVICES_TASK_RUN_RECORDER_FLUSH_INTERVAL: "1"
     ports: ["127.0.0.1:4200:4200"]
     healthcheck:
       test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:4200/api/ready')"]

@@ -78,3 +78,25 @@ def test_a_drifted_start_time_is_ours_only_when_the_command_line_matches(tmp_pat
     finally:
         proc.kill()
         proc.wait()
+
+
+def test_the_servers_settings_are_prefect_settings_and_reach_the_recorder(monkeypatch):
+    """Every server this project starts gets :data:`RECORDER_SETTINGS`; Prefect ignores an
+    environment variable it does not know, so each one must parse into its setting."""
+    from prefect.settings import Settings
+
+    from flows.services import RECORDER_SETTINGS, prefect_server_env
+
+    env = prefect_server_env(4200, "csdw:secret")
+    assert RECORDER_SETTINGS.items() <= env.items()
+    for key, value in env.items():
+        monkeypatch.setenv(key, value)
+    recorder = Settings().server.services.task_run_recorder
+    assert recorder.batch_size == int(
+        RECORDER_SETTINGS["PREFECT_SERVER_SERVICES_TASK_RUN_RECORDER_BATCH_SIZE"]
+    )
+    assert recorder.batch_size > 1
+    assert recorder.flush_interval == float(
+        RECORDER_SETTINGS["PREFECT_SERVER_SERVICES_TASK_RUN_RECORDER_FLUSH_INTERVAL"]
+    )
+    assert recorder.enabled
