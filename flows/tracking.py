@@ -110,9 +110,20 @@ class Tracker:
         self.client = MlflowClient(tracking_uri=self.tracking_uri)
         self.tags: dict[str, str] = dict(tags or {})
         """Tags put on every run this tracker starts (git commit, Prefect flow run)."""
+        self._experiments: dict[str, str] = {}
+        """Experiment name -> id, as found or created by this tracker."""
+        self._run_experiments: dict[str, str] = {}
+        """Run id -> experiment id of the runs this tracker started (for their UI links)."""
 
     # ----------------------------------------------------------- experiments
     def experiment(self, name: str) -> str:
+        """The id of experiment ``name``, created when missing (looked up once per tracker:
+        a pipeline run starts some forty runs in four experiments)."""
+        if name not in self._experiments:
+            self._experiments[name] = self._find_or_create_experiment(name)
+        return self._experiments[name]
+
+    def _find_or_create_experiment(self, name: str) -> str:
         from mlflow.exceptions import MlflowException
 
         exp = self.client.get_experiment_by_name(name)
@@ -138,14 +149,18 @@ class Tracker:
         all_tags = {"mlflow.runName": name, **self.tags, **(tags or {})}
         if parent is not None:
             all_tags["mlflow.parentRunId"] = parent
-        run = self.client.create_run(self.experiment(experiment), run_name=name, tags=all_tags)
+        experiment_id = self.experiment(experiment)
+        run = self.client.create_run(experiment_id, run_name=name, tags=all_tags)
+        self._run_experiments[run.info.run_id] = experiment_id
         return run.info.run_id
 
     def run_url(self, run_id: str) -> str:
         """Where a browser shows the run: the tracking server, or ``mlflow ui`` on :5000 for sqlite."""
-        run = self.client.get_run(run_id)
+        experiment_id = self._run_experiments.get(run_id)
+        if experiment_id is None:
+            experiment_id = self.client.get_run(run_id).info.experiment_id
         base = self.tracking_uri if self.tracking_uri.startswith("http") else UI_DEFAULT
-        return f"{base.rstrip('/')}/#/experiments/{run.info.experiment_id}/runs/{run_id}"
+        return f"{base.rstrip('/')}/#/experiments/{experiment_id}/runs/{run_id}"
 
     def end_run(self, run_id: str, status: str = "FINISHED") -> None:
         self.client.set_terminated(run_id, status=status)
