@@ -11,6 +11,9 @@ export UV_PYTHON_DOWNLOADS := never
 export MPLBACKEND := Agg
 export MUJOCO_GL ?= egl
 export PREFECT_SERVER_ANALYTICS_ENABLED := false
+# No client telemetry either (Prefect's SDK analytics, MLflow's usage telemetry): flows.NO_TELEMETRY.
+export DO_NOT_TRACK := true
+export MLFLOW_DISABLE_TELEMETRY := true
 export HF_HUB_OFFLINE := 1
 # Compile the venv's bytecode at set-up: uncached imports were 65 % of `csdw calibrate` (issue 16).
 export UV_COMPILE_BYTECODE := 1

@@ -41,6 +41,7 @@ from pathlib import Path
 
 import psutil
 
+from flows import NO_TELEMETRY
 from flows.services import (
     AUTH_USER,
     HOST,
@@ -186,7 +187,7 @@ def client_env(state: Path) -> dict[str, str]:
     return {
         "PREFECT_API_URL": f"http://{HOST}:{ports['prefect']}/api",
         "PREFECT_API_AUTH_STRING": f"{AUTH_USER}:{creds['prefect_api_password']}",
-        "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
+        **NO_TELEMETRY,
         "MLFLOW_TRACKING_URI": f"http://{HOST}:{ports['mlflow']}",
         "MLFLOW_S3_ENDPOINT_URL": f"http://{HOST}:{ports['s3']}",
         "AWS_ACCESS_KEY_ID": creds["s3_access_key"],
@@ -530,7 +531,7 @@ def up(state: Path, timeout: float = 180.0) -> dict:
     state.mkdir(parents=True, exist_ok=True)
     os.chmod(state, 0o711)  # files inside are 0600; postgres (another user under root) passes
     ports, creds = _settings(state)
-    env = dict(os.environ, PYTHONUNBUFFERED="1", PREFECT_SERVER_ANALYTICS_ENABLED="false")
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **NO_TELEMETRY)
     env["PREFECT_HOME"] = str(state / "prefect-home")
     env.pop("PREFECT_API_URL", None)
     env.pop("MLFLOW_TRACKING_URI", None)

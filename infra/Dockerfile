@@ -13,7 +13,8 @@ COPY --from=ghcr.io/astral-sh/uv:0.13.15 /uv /usr/local/bin/uv
 
 ENV UV_COMPILE_BYTECODE=1 UV_LINK_MODE=copy UV_PYTHON_DOWNLOADS=never \
     UV_PYTHON=/usr/local/bin/python3.12 \
-    MUJOCO_GL=egl MPLBACKEND=Agg HF_HUB_OFFLINE=1 PREFECT_SERVER_ANALYTICS_ENABLED=false
+    MUJOCO_GL=egl MPLBACKEND=Agg HF_HUB_OFFLINE=1 PREFECT_SERVER_ANALYTICS_ENABLED=false \
+    DO_NOT_TRACK=true MLFLOW_DISABLE_TELEMETRY=true
 
 WORKDIR /opt/csdw
 # Dependencies first (cached while only the sources change), then the project itself.

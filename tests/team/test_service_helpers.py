@@ -100,3 +100,36 @@ def test_the_servers_settings_are_prefect_settings_and_reach_the_recorder(monkey
         RECORDER_SETTINGS["PREFECT_SERVER_SERVICES_TASK_RUN_RECORDER_FLUSH_INTERVAL"]
     )
     assert recorder.enabled
+
+
+def test_importing_flows_turns_prefect_and_mlflow_client_telemetry_off():
+    """Outside CI both clients report usage by default; the package switches them off
+    before either is imported, unless the user set the variables themselves."""
+    import subprocess
+    import sys
+
+    code = (
+        "import os, flows\n"
+        "from prefect._internal.analytics import is_telemetry_enabled\n"
+        "from mlflow.telemetry.utils import is_telemetry_disabled\n"
+        "print(os.environ['DO_NOT_TRACK'], is_telemetry_enabled(), is_telemetry_disabled())\n"
+    )
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("CI", "DO_NOT_TRACK", "MLFLOW_DISABLE_TELEMETRY")
+        and not k.startswith("PYTEST")
+    }
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.split() == ["true", "False", "True"]
+    env["DO_NOT_TRACK"] = "0"  # the user's own choice is kept
+    out = subprocess.run(
+        [sys.executable, "-c", "import os, flows; print(os.environ['DO_NOT_TRACK'])"],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert out.stdout.strip() == "0"
