@@ -467,6 +467,51 @@ def breakdown(rec: dict) -> dict[str, float]:
     return out
 
 
+FIXED_PARTS = (
+    "interpreter start",
+    "atexit handlers (Prefect, MLflow drains)",
+    "interpreter teardown",
+    "imports",
+    "prefect: ephemeral API start",
+    "flow start-up (flow runs, task runner, stage pool)",
+    "mlflow: store + pipeline run",
+    "mlflow hooks in drive (blocking the driver)",
+    "after drive (artifacts, flow end, API stop)",
+    "script, other (config)",
+)
+"""Parts of the breakdown that do not grow with the stages' work: paid once per run."""
+
+
+def overhead_parts(breakdowns: dict[str, dict], direct_pool_wall: float) -> dict:
+    """The flow's wall over direct-pool's, part by part, and its fixed share.
+
+    ``fixed``: the :data:`FIXED_PARTS` (imports, start-up, teardown, hooks that block the
+    driver), paid once per run whatever the profile; ``with the stages``: stage bodies,
+    task-run overhead and the rest of the drive, where the flow's extra CPU (MLflow's
+    logging thread, Prefect's engine and server) competes with the stages for the cores.
+    These parts run before, after or blocking the stages, so the fixed part over
+    direct-pool's wall is about the least ``flow / direct-pool - 1`` can be on that profile
+    and machine, with no contention at all.
+    """
+    flow, base = breakdowns["flow"], breakdowns["direct-pool"]
+    diff = {
+        k: round(v - base.get(k, 0.0), 2)
+        for k, v in flow.items()
+        if not k.startswith("not in the sum") and isinstance(v, (int, float))
+    }
+    fixed = sum(v for k, v in diff.items() if k in FIXED_PARTS)
+    return {
+        "flow over direct-pool by part (s)": diff,
+        "flow over direct-pool (s)": {
+            "fixed": round(fixed, 2),
+            "with the stages": round(sum(diff.values()) - fixed, 2),
+        },
+        "ratio flow's fixed costs over direct-pool / direct-pool wall": round(
+            fixed / direct_pool_wall, 3
+        ),
+    }
+
+
 def _same_outcomes(root: Path, a: str, b: str) -> bool:
     import pandas as pd
 
@@ -544,6 +589,8 @@ def measure(
                     root, "direct-pool", "flow"
                 )
         result["breakdown_s"] = {v: breakdown(r) for v, r in runs.items()}
+        if "direct-pool" in runs and "flow" in runs:
+            result.update(overhead_parts(result["breakdown_s"], runs["direct-pool"]["wall_s"]))
         result["stage_bodies_s"] = {
             v: {k: round(x, 1) for k, x in sorted(r["stage_bodies_s"].items())}
             for v, r in runs.items()

@@ -23,3 +23,20 @@ def test_each_ratio_gets_its_median_and_range_over_the_runs():
 def test_one_run_with_other_outcomes_fails_the_outcome_check():
     s = repeat_summary([_run(60.0), _run(55.0, same=False)])
     assert s["identical trial outcomes in every run"] is False
+
+
+def test_the_flows_overhead_splits_into_fixed_costs_and_costs_with_the_stages():
+    from benchmarks.bench_orchestration import overhead_parts
+
+    base = {"imports": 3.0, "interpreter teardown": 1.5, "stage bodies": 40.0}
+    flow = {
+        "imports": 5.0,
+        "interpreter teardown": 2.5,
+        "flow start-up (flow runs, task runner, stage pool)": 1.0,
+        "stage bodies": 44.0,
+        "not in the sum: mlflow hooks on the background thread (overlap the stages)": 7.0,
+    }
+    out = overhead_parts({"flow": flow, "direct-pool": base}, 50.0)
+    assert out["flow over direct-pool (s)"] == {"fixed": 4.0, "with the stages": 4.0}
+    assert out["flow over direct-pool by part (s)"]["stage bodies"] == 4.0
+    assert out["ratio flow's fixed costs over direct-pool / direct-pool wall"] == 0.08
