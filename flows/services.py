@@ -105,9 +105,10 @@ RECORDER_SETTINGS = {
 """The task-run recorder writes up to 100 task-run events per transaction, at least every
 second (Prefect's default: each event in a transaction of its own, flushed every 5 s).
 Prefect 3 clients report task-run states as events that this service writes to the
-database; one by one, 50 task runs of trivial tasks cost the server 2.7 s of CPU, in
-batches 1.0-1.1 s (``benchmarks/bench_orchestration.py``'s notes, BENCHMARKS.md), on the
-cores the stages need. The records are the same: the recorder's bulk path is Prefect's own."""
+database; a flow of 50 trivial task runs cost the server 2.63 s of CPU one event per
+transaction, 0.61 s batched, every task run recorded COMPLETED in both
+(``python -m benchmarks task_recorder``, BENCHMARKS.md), CPU the stages would otherwise
+have. The records are the same: the recorder's bulk path is Prefect's own."""
 
 
 def prefect_server_env(port: int, auth_string: str) -> dict[str, str]:
