@@ -34,14 +34,14 @@ DEFAULTS = {
 """Prefect 3.9's own values of the two settings (the baseline)."""
 
 CLIENT = """
-import json, sys, time
+import json, sys
 from prefect import flow, task
 from prefect.cache_policies import NO_CACHE
 from prefect.client.orchestration import get_client
 from prefect.client.schemas.filters import FlowRunFilter, FlowRunFilterId
 from prefect.task_runners import ThreadPoolTaskRunner
 
-n, repeat, settle = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
+n, repeat = int(sys.argv[1]), int(sys.argv[2])
 
 @task(cache_policy=NO_CACHE, persist_result=False)
 def one(x):
@@ -68,18 +68,12 @@ for _ in range(repeat):
 """
 
 
-def _server_cpu(pid: int) -> float:
-    import psutil
-
-    t = psutil.Process(pid).cpu_times()
-    return t.user + t.system
-
-
 def measure(settings: dict[str, str], n: int, repeat: int) -> dict:
     """Server CPU per flow of ``n`` task runs with the recorder ``settings``."""
     import os
 
     import flows.services as services
+    from benchmarks.bench_orchestration import _proc_cpu_s
 
     saved = services.RECORDER_SETTINGS
     services.RECORDER_SETTINGS = settings  # what prefect_server_env gives the new server
@@ -92,7 +86,7 @@ def measure(settings: dict[str, str], n: int, repeat: int) -> dict:
         try:
             pid = services.read_pid(state.resolve(), "prefect")
             proc = subprocess.Popen(
-                [sys.executable, "-c", CLIENT, str(n), str(repeat), str(SETTLE_S)],
+                [sys.executable, "-c", CLIENT, str(n), str(repeat)],
                 env=env,
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
@@ -111,18 +105,18 @@ def measure(settings: dict[str, str], n: int, repeat: int) -> dict:
 
             read()  # warmed up
             time.sleep(SETTLE_S)
-            c0 = _server_cpu(pid)
+            c0 = _proc_cpu_s(pid)
             time.sleep(SETTLE_S)
-            idle = _server_cpu(pid) - c0
+            idle = _proc_cpu_s(pid) - c0
             go()
             cpu, recorded = [], []
             for _ in range(repeat):
                 read()
-                c0 = _server_cpu(pid)
+                c0 = _proc_cpu_s(pid)
                 go()
                 read()
                 time.sleep(SETTLE_S)
-                cpu.append(_server_cpu(pid) - c0 - idle)
+                cpu.append(_proc_cpu_s(pid) - c0 - idle)
                 go()
                 recorded.append(read()["recorded"])
             proc.wait(timeout=60)

@@ -54,8 +54,14 @@ def test_runs_that_stay_in_the_flow_process_go_one_at_a_time_while_a_pool_is_ope
     _run_two_at_once(execute, "score", params)
     assert pool.submitted == []  # a light stage stays in the flow process
     assert max(log) == 1, "two in-process stage runs overlapped on the GIL"
-    # a heavy stage goes to the pool and is not held by the in-process lock
-    _run_two_at_once(execute, "train", train.Params.model_construct(setting="csdw"))
+    # a heavy stage goes to the pool, and two of its runs are not held by the lock
+    both = threading.Barrier(2, timeout=10)  # broken unless the two runs are inside at once
+
+    def pooled(stage, work, group, params):
+        both.wait()
+        return stage
+
+    _run_two_at_once(pooled, "train", train.Params.model_construct(setting="csdw"))
     assert pool.submitted == ["train", "train"]
 
 
